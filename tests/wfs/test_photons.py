@@ -3,10 +3,11 @@ at a fixed frame rate and at a fixed number of photons per frame, NetCDF output.
 
 from __future__ import annotations
 
-import h5py
-import hdf5plugin
+import pickle
+
 import numpy as np
 import pytest
+import tables
 import xarray as xr
 
 from polypwfs.spectral.bands import resolve_bands
@@ -14,6 +15,8 @@ from polypwfs.wfs.mkid import MKIDArray
 from polypwfs.wfs.photons import (
     FLAG_NAMES,
     LEGACY_PHOTON_DTYPE,
+    PIPELINE_FLAG_NAMES,
+    PROBLEM_FLAGS,
     PHOTON_DTYPE,
     BeamMap,
     PhotonFileError,
@@ -25,6 +28,7 @@ from polypwfs.wfs.photons import (
     read_photon_table,
     save_frames,
     simulate_photon_file,
+    unpickle_flag_names,
     write_photon_table,
 )
 
@@ -90,13 +94,20 @@ def test_band_index_is_exact_at_edges():
 def test_round_trip_1x_layout(tmp_path):
     ph = _photons()
     path = write_photon_table(tmp_path / "obs.h5", ph, header={"target": "HIP 1234"})
-    with h5py.File(path) as f:
-        table = f["photons/photontable"]
+    with tables.open_file(str(path)) as f:
+        table = f.get_node("/photons/photontable")
         assert table.dtype == PHOTON_DTYPE
-        assert table.id.get_create_plist().get_filter(0)[0] == 32001  # blosc, as the pipeline
-        assert f["beammap/map"].shape == (5, 4) and f["beammap/flag"].shape == (5, 4)
-        assert table.attrs["CLASS"] == b"TABLE" and table.attrs["FIELD_1_NAME"] == b"time"
-        rows = table[()]
+        # the pipeline's filter: tables.Filters(complevel=1, complib='blosc:lz4', shuffle=True)
+        assert (table.filters.complib, table.filters.complevel, table.filters.shuffle) == ("blosc:lz4", 1, True)
+        assert f.get_node("/beammap/map").shape == (5, 4) and f.get_node("/beammap/flag").shape == (5, 4)
+        # PyTables' own reading of the header: 'flags' is the pickled tuple the pipeline stores
+        assert table.attrs.flags == FLAG_NAMES and isinstance(table.attrs.flags, tuple)
+        assert "E_BMAP" in table.attrs and "M_BMAP" not in table.attrs
+        for key in ("energy_resolution", "min_wavelength", "max_wavelength", "dead_time", "UNIXSTR",
+                    "UNIXEND", "EXPTIME", "wavecal", "flatcal", "speccal", "pixcal", "lincal", "cosmiccal",
+                    "data_path", "INSTRUME"):
+            assert key in table.attrs, key
+        rows = table.read()
     assert np.all(np.lexsort((rows["time"], rows["resID"])) == np.arange(rows.size))
     back = read_photon_table(path)
     for name in ("resid", "time_us", "wavelength_nm", "weight"):
@@ -146,11 +157,12 @@ def _write_legacy(path, ph: PhotonList, *, calibrated=True, spec=0.5, noise=0.8)
                           ("target", "S255"), ("beammapFile", "S255")])
     header["startTime"], header["expTime"], header["isWvlCalibrated"] = 1_550_000_000, 1, calibrated
     header["target"] = b"HD 1160"
-    with h5py.File(path, "w") as f:
-        f.create_dataset("Photons/PhotonTable", data=rows, chunks=True, **hdf5plugin.Blosc(cname="lz4"))
-        f.create_dataset("BeamMap/Map", data=ph.beammap.resid.astype(np.int64))
-        f.create_dataset("BeamMap/Flag", data=ph.beammap.flags)
-        f.create_dataset("header/header", data=header)
+    with tables.open_file(str(path), "w") as f:
+        f.create_table("/Photons", "PhotonTable", rows, createparents=True,
+                       filters=tables.Filters(complevel=1, complib="blosc:lz4"))
+        f.create_array("/BeamMap", "Map", ph.beammap.resid.astype(np.int64), createparents=True)
+        f.create_array("/BeamMap", "Flag", ph.beammap.flags)
+        f.create_table("/header", "header", header, createparents=True)
 
 
 def test_read_pre_2021_layout(tmp_path):
@@ -177,42 +189,50 @@ def _good_file(path, ph=None):
 
 
 def _edit(path, fn):
-    with h5py.File(path, "a") as f:
+    with tables.open_file(str(path), "a") as f:
         fn(f)
 
 
+def _table(f):
+    return f.get_node("/photons/photontable")
+
+
 def _replace_rows(f, rows):
-    attrs = dict(f["photons/photontable"].attrs)
-    del f["photons/photontable"]
-    ds = f.create_dataset("photons/photontable", data=rows)
-    for k, v in attrs.items():
-        ds.attrs[k] = v
+    old = _table(f)
+    new = f.create_table("/photons", "new", rows)
+    old.attrs._f_copy(new)
+    old.remove()
+    new.move("/photons", "photontable")
 
 
 BAD_FILES = {
-    "missing table": (lambda f: f.__delitem__("photons"), "no photon table"),
-    "missing beam map": (lambda f: f.__delitem__("beammap/flag"), r"no beam map \(/beammap/flag missing\)"),
+    "missing table": (lambda f: f.remove_node("/photons", recursive=True), "no photon table"),
+    "missing beam map": (lambda f: f.remove_node("/beammap/flag"), r"no beam map \(/beammap/flag missing\)"),
     "flag map shape": (lambda f: _replace_flag_map(f, np.zeros((2, 2))), "flag map shape"),
-    "unknown resID": (lambda f: f["photons/photontable"].__setitem__(0, (999, 0, 1000.0, 1.0)),
+    "unknown resID": (lambda f: _table(f).modify_rows(0, 1, rows=[(999, 0, 1000.0, 1.0)]),
                       "beam map does not match: 1 photons have resIDs"),
-    "unsorted times": (lambda f: _replace_rows(f, _swap_times(f["photons/photontable"][()])), "unsorted times: resID"),
+    "unsorted times": (lambda f: _replace_rows(f, _swap_times(_table(f).read())), "unsorted times: resID"),
     "negative wavelength": (lambda f: _set_wavelength(f, -350.0), "negative, zero or non-finite wavelengths"),
     "nan wavelength": (lambda f: _set_wavelength(f, np.nan), "negative, zero or non-finite wavelengths"),
-    "time overflow": (lambda f: _replace_rows(f, _int64_times(f["photons/photontable"][()])), "time overflow"),
-    "exposure overflow": (lambda f: f["photons/photontable"].attrs.__setitem__("EXPTIME", 5000.0),
-                          "time overflow: EXPTIME"),
-    "not wavelength-calibrated": (lambda f: f["photons/photontable"].attrs.__setitem__("wavecal", ""),
+    "time overflow": (lambda f: _replace_rows(f, _int64_times(_table(f).read())), "time overflow"),
+    "exposure overflow": (lambda f: _table(f).attrs.__setitem__("EXPTIME", 5000.0), "time overflow: EXPTIME"),
+    # the pipeline's buildhdf writes wavecal = '' (a null dataspace in PyTables) until wavecal runs
+    "not wavelength-calibrated": (lambda f: _table(f).attrs.__setitem__("wavecal", ""),
                                   "not wavelength-calibrated"),
-    # PyTables stores wavecal = '' as a null dataspace (h5py.Empty)
-    "not wavelength-calibrated (PyTables)": (
-        lambda f: f["photons/photontable"].attrs.__setitem__("wavecal", h5py.Empty("S1")), "not wavelength-calibrated"),
-    "missing column": (lambda f: _replace_rows(f, _drop_weight(f["photons/photontable"][()])), "missing column"),
+    "missing column": (lambda f: _replace_rows(f, _drop_weight(_table(f).read())), "missing column"),
+    # a pickle that would call os.system when unpickled: refused, never run
+    "malicious flags pickle": (
+        lambda f: _table(f).attrs.__setitem__("flags", np.bytes_(b"cos\nsystem\n(S'touch PWNED'\ntR.")),
+        r"'flags' header attribute refused: pickle refused \(refused global os.system\)"),
+    "flags pickle of numbers": (
+        lambda f: _table(f).attrs.__setitem__("flags", np.bytes_(pickle.dumps((1, 2), protocol=0))),
+        "'flags' header attribute refused: pickle holds a tuple, not a tuple or list of strings"),
 }
 
 
 def _replace_flag_map(f, flags):
-    del f["beammap/flag"]
-    f.create_dataset("beammap/flag", data=flags)
+    f.remove_node("/beammap/flag")
+    f.create_array("/beammap", "flag", flags)
 
 
 def _swap_times(rows):
@@ -238,9 +258,7 @@ def _drop_weight(rows):
 
 
 def _set_wavelength(f, value):
-    rows = f["photons/photontable"][()]
-    rows["wavelength"][7] = value
-    f["photons/photontable"][...] = rows
+    _table(f).modify_column(7, 8, column=np.array([value], np.float32), colname="wavelength")
 
 
 @pytest.mark.parametrize("case", list(BAD_FILES))
@@ -256,24 +274,75 @@ def test_bad_files_fail_with_one_line_naming_file_and_problem(tmp_path, case):
         bin_photon_file(path, ZYJH, frame_rate=100, chunk_rows=64)
 
 
-def test_pytables_attributes_are_read_without_unpickling(tmp_path):
-    # PyTables pickles lists (the 1.x 'flags' header) and writes '' as a null dataspace
+def test_malicious_flags_pickle_is_refused_without_running(tmp_path, monkeypatch):
+    # a pickle whose loading would run os.system('touch PWNED') in the current folder
+    monkeypatch.chdir(tmp_path)
+    path = _good_file(tmp_path / "evil.h5")
+    _edit(path, BAD_FILES["malicious flags pickle"][0])
+    with pytest.raises(PhotonFileError, match="refused global os.system") as info:
+        read_photon_table(path)
+    assert "\n" not in str(info.value) and str(info.value).startswith(str(path))
+    assert not (tmp_path / "PWNED").exists()  # nothing was executed
+
+
+def test_flags_header_pickled_by_the_pipeline_is_read_and_other_pickles_skipped(tmp_path):
+    # PyTables pickles (protocol 0) what it cannot store natively: the pipeline's 'flags' tuple,
+    # a list written by an older pipeline, metadata objects; only 'flags' is ever unpickled
+    names = ("beammap.noDacTone", "pixcal.hot", "wavecal.linear")
     path = _good_file(tmp_path / "pt.h5")
-    with h5py.File(path, "a") as f:
-        attrs = f["photons/photontable"].attrs
-        attrs["flags"] = np.bytes_(b"(lp0\nVbeammap.noDacTone\np1\na.")
-        attrs["flatcal"] = h5py.Empty("S1")
+    _edit(path, lambda f: (_table(f).attrs.__setitem__("flags", np.bytes_(pickle.dumps(list(names), protocol=0))),
+                           _table(f).attrs.__setitem__("metadata", np.bytes_(b"cos\nsystem\n(S'x'\ntR."))))
     back = read_photon_table(path)
-    assert "flags" not in back.header and back.header["flatcal"] == ""
-    assert back.beammap.flag_names == ()  # unknown names: any set bit still flags the pixel
+    assert back.beammap.flag_names == names
+    assert "flags" not in back.header and "metadata" not in back.header  # never unpickled
+    assert back.header["flatcal"] == ""
+
+
+def test_unpickle_flag_names_accepts_only_strings():
+    assert unpickle_flag_names(pickle.dumps(("a", "b"), protocol=0)) == ("a", "b")
+    assert unpickle_flag_names(pickle.dumps(["a"], protocol=4)) == ("a",)
+    for bad, message in [
+        (pickle.dumps({"a": 1}), "holds a dict"),
+        (pickle.dumps(("a", 1)), "not a tuple or list of strings"),
+        (pickle.dumps(np.float64(1.0)), "refused global"),
+        (b"not a pickle.", "pickle refused"),
+    ]:
+        with pytest.raises(ValueError, match=message):
+            unpickle_flag_names(bad)
 
 
 def test_missing_and_non_hdf5_files(tmp_path):
     with pytest.raises(PhotonFileError, match="file not found"):
         read_photon_table(tmp_path / "nope.h5")
     (tmp_path / "text.h5").write_text("not hdf5")
-    with pytest.raises(PhotonFileError, match="not a readable HDF5 file"):
+    with pytest.raises(PhotonFileError, match="not a readable HDF5 file$"):
         read_photon_table(tmp_path / "text.h5")
+    with pytest.raises(PhotonFileError, match="is a directory, not a photon file"):
+        read_photon_table(tmp_path)
+
+
+def test_problem_flags_are_excluded_by_default_and_configurable():
+    bm = BeamMap(np.arange(6, dtype=np.uint32).reshape(3, 2), np.zeros((3, 2), np.int64))
+    flags = bm.flags.copy()
+    bit = {n: 1 << i for i, n in enumerate(PIPELINE_FLAG_NAMES)}
+    flags[0, 0] = bit["pixcal.hot"]  # a problem flag (mkidpipeline.pipeline.PROBLEM_FLAGS)
+    flags[1, 0] = bit["wavecal.linear"]  # not a problem: a linear wavecal fit is still a calibration
+    flags[2, 1] = bit["beammap.double"] | bit["wavecal.bad"]
+    bm = BeamMap(bm.resid, flags, PIPELINE_FLAG_NAMES)
+    assert "pixcal.hot" in PROBLEM_FLAGS and "wavecal.linear" not in PROBLEM_FLAGS
+    np.testing.assert_array_equal(bm.excluded().T, [[1, 0], [0, 0], [0, 1]])
+    np.testing.assert_array_equal(bm.excluded(["wavecal.linear"]).T, [[0, 0], [1, 0], [0, 0]])
+    assert not bm.excluded(()).any()
+    with pytest.raises(ValueError, match="unknown flag 'pixcal.warm'"):
+        bm.excluded(["pixcal.warm"])
+    rng = np.random.default_rng(2)
+    ph = PhotonList(rng.choice(bm.pixel_resid, 600), rng.integers(0, 10_000, 600), rng.uniform(1000, 1300, 600),
+                    np.ones(600), bm, 0.0, 0.01).sorted()
+    ds = bin_photons(ph, ZYJH, frame_rate=100)
+    on = bm.excluded().ravel()[ph.pixel]
+    assert ds.attrs["n_flagged_pixels"] == on.sum() and ds.attrs["exclude_flags"] == ",".join(PROBLEM_FLAGS)
+    everything = bin_photons(ph, ZYJH, frame_rate=100, exclude_flags=())
+    assert everything.attrs["n_flagged_pixels"] == 0
 
 
 def test_time_sorted_files_are_accepted(tmp_path):
@@ -281,7 +350,7 @@ def test_time_sorted_files_are_accepted(tmp_path):
     order = np.argsort(ph.time_us, kind="stable")
     rows = ph.to_records()[order]
     path = _good_file(tmp_path / "t.h5", ph)
-    _edit(path, lambda f: f["photons/photontable"].__setitem__(slice(None), rows))
+    _edit(path, lambda f: _table(f).modify_rows(0, rows.size, rows=rows))
     back = read_photon_table(path)
     assert len(back) == 500
     a = bin_photon_file(path, ZYJH, frame_rate=50, chunk_rows=100)
@@ -345,7 +414,7 @@ def test_adaptive_frames_hold_n_pupil_photons():
     assert ds.time.values[0] == 0 and (ds.time_stop.values > ds.time.values).all()
     a = ds.attrs
     assert a["n_binned"] + a["n_out_of_band"] + a["n_outside_frames"] == 6000
-    with pytest.raises(ValueError, match="fewer than snr_photons"):
+    with pytest.raises(ValueError, match="fewer than one frame of"):
         bin_photons(ph, ZYJH, snr_photons=10**6)
     with pytest.raises(ValueError, match="exactly one of"):
         bin_photons(ph, ZYJH, frame_rate=500, snr_photons=10)

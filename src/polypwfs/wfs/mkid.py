@@ -60,6 +60,7 @@ __all__ = [
 #: Planck constant times the speed of light [J m]: E = H_C / wavelength.
 H_C = 6.62607015e-34 * 299792458.0
 _FWHM_PER_SIGMA = 2.0 * math.sqrt(2.0 * math.log(2.0))
+_EV = 1.602176634e-19  # [J]
 _DARK_NODES = 256  # quadrature nodes of the dark-count energy distribution
 _ENERGY_FLOOR = H_C / 100e-6  # measured energies below this (100 um) are clipped: out of band
 
@@ -743,11 +744,19 @@ class MKIDArray(_Detector):
 
     def header(self) -> dict[str, Any]:
         """Header keys for a photon file: the pipeline's ``dead_time`` [us] and
-        ``energy_resolution`` [eV FWHM at lambda0], plus this model's parameters."""
+        ``energy_resolution`` [eV], plus this model's parameters.
+
+        The pipeline uses ``energy_resolution`` as the energy step of its nominal wavelength
+        grid (``Photontable.nyquist_wavelengths`` without a wavecal solution; 0.1 eV for MEC);
+        written here as the Nyquist step of this detector, half the smallest FWHM in energy
+        over ``[min_wavelength, max_wavelength]``: ``min_E E / (2 R(E))``.
+        """
         head = super().header()
+        e_band = H_C / np.array([self.band_start.min(), self.band_end.max()])
+        fwhm_ev = e_band / resolving_power(H_C / e_band, self.R0, self.lambda0, self.alpha) / _EV
         head.update({
             "dead_time": self.dead_time * 1e6,
-            "energy_resolution": float(H_C / self.lambda0 / self.R0 / 1.602176634e-19),
+            "energy_resolution": float(fwhm_ev.min() / 2),
             "polypwfs_detector": "mkid",
             "polypwfs_R0": self.R0,
             "polypwfs_lambda0_nm": self.lambda0 * 1e9,
@@ -859,7 +868,8 @@ class IdealDetector(_Detector):
 
     def header(self) -> dict[str, Any]:
         head = super().header()
-        head.update({"dead_time": 0.0, "polypwfs_detector": "ideal"})
+        # no energy scatter: the pipeline's nominal MEC bin width (PIPELINE_HEADER_DEFAULTS)
+        head.update({"dead_time": 0.0, "energy_resolution": 0.1, "polypwfs_detector": "ideal"})
         return head
 
 

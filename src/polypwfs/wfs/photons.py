@@ -27,9 +27,11 @@ microseconds, wavelength in nm); everything else (band edges, frame times) is SI
 
 from __future__ import annotations
 
+import io
 import json
 import math
 import os
+import pickle
 import uuid
 from dataclasses import dataclass, field
 from fractions import Fraction
@@ -51,6 +53,13 @@ __all__ = [
     "read_photon_table",
     "write_photon_table",
     "band_index",
+    "BinningError",
+    "binning_memory",
+    "available_memory",
+    "unpickle_flag_names",
+    "PIPELINE_FLAG_NAMES",
+    "PROBLEM_FLAGS",
+    "PIPELINE_HEADER_DEFAULTS",
     "bin_photons",
     "bin_photon_file",
     "save_frames",
@@ -71,9 +80,52 @@ LEGACY_PHOTON_DTYPE = np.dtype(
         ("NoiseWeight", "<f4"),
     ]
 )
-#: Pixel flags written by this package (bit i of ``/beammap/flag`` is ``FLAG_NAMES[i]``); the
-#: names follow ``mkidcore.pixelflags`` (a resonator without a tone is not read out: dead).
-FLAG_NAMES: tuple[str, ...] = ("beammap.noDacTone", "pixcal.hot")
+#: The pipeline's pixel flags, in bit order (``mkidpipeline.pipeline.PIPELINE_FLAGS.names``,
+#: mkidpipeline 1.9.0): bit ``i`` of ``/beammap/flag`` is ``PIPELINE_FLAG_NAMES[i]``. Files of
+#: this package carry the same list in their ``flags`` header, so a bit means the same in both.
+PIPELINE_FLAG_NAMES: tuple[str, ...] = (
+    "beammap.noDacTone", "beammap.failed", "beammap.yFailed", "beammap.xFailed", "beammap.double",
+    "beammap.wrongFeedline", "beammap.duplicatePixel", "flatcal.bad", "flatcal.not_all_weights_valid",
+    "pixcal.hot", "pixcal.cold", "pixcal.dead", "wavecal.bad", "wavecal.failed_validation",
+    "wavecal.failed_convergence", "wavecal.not_monotonic", "wavecal.not_enough_histogram_fits",
+    "wavecal.not_attempted", "wavecal.no_histograms", "wavecal.histogram_fit_problems",
+    "wavecal.linear", "wavecal.quadratic",
+)
+#: Pixel flags written by this package (a resonator without a tone is not read out: dead).
+FLAG_NAMES: tuple[str, ...] = PIPELINE_FLAG_NAMES
+#: Flags whose pixels binning leaves out by default: the pipeline's problem flags
+#: (``mkidpipeline.pipeline.PROBLEM_FLAGS``, 1.9.0; what its ``bad_pixel_mask`` and
+#: ``get_fits`` exclude). Other flags (``wavecal.linear``, ``beammap.double`` ...) describe a
+#: pixel whose photons are still good.
+PROBLEM_FLAGS: tuple[str, ...] = (
+    "pixcal.hot", "pixcal.cold", "pixcal.dead", "beammap.noDacTone", "wavecal.bad",
+    "wavecal.failed_validation", "wavecal.failed_convergence", "wavecal.not_monotonic",
+    "wavecal.not_enough_histogram_fits", "wavecal.no_histograms", "wavecal.not_attempted",
+)
+#: Header keys the pipeline's ``Photontable`` reads, with the values this package writes unless
+#: told otherwise (docs/mkid.md, "Header"). The instrument values are the pipeline's MEC ones
+#: (``mkidcore.instruments.INSTRUMENT_INFO['mec']``); a simulated detector replaces them with its
+#: own (:meth:`polypwfs.wfs.mkid.MKIDArray.header`).
+PIPELINE_HEADER_DEFAULTS: dict[str, Any] = {
+    "wavecal": "polypwfs: wavelengths in nm (simulated or already calibrated)",
+    "flatcal": "",
+    "speccal": "",
+    "pixcal": False,
+    "lincal": False,
+    "cosmiccal": False,
+    "dead_time": 10.0,  # firmware dead time [us]
+    "min_wavelength": 700.0,  # [nm]
+    "max_wavelength": 1500.0,  # [nm]
+    "energy_resolution": 0.1,  # the pipeline's nominal energy bin width [eV]
+    "E_BMAP": "",  # beam-map file: none, the map is in /beammap
+    "data_path": "",  # raw-data folder: none
+    "INSTRUME": "MEC",  # the pipeline's FITS export knows the MEC and XKID key sets only
+    "hdf5_filter_note": (
+        "photon table compressed with blosc (HDF5 filter 32001): read it with PyTables, "
+        "or with h5py after 'import hdf5plugin'"
+    ),
+}
+_MAX_FLAGS_PICKLE = 1 << 16  # bytes: a flag-name list is ~600; anything far larger is not one
 
 _TIME_LIMIT_US = 2**32  # uint32 microseconds: 4294.97 s = 71.6 min after UNIXSTR
 _LAYOUTS = {
@@ -86,11 +138,11 @@ class PhotonFileError(ValueError):
     """A photon file that cannot be used; the one-line message names the file and the problem."""
 
 
-def _blosc() -> dict[str, Any]:
-    import hdf5plugin
+def _pipeline_filters():
+    """The pipeline's table filter: ``tables.Filters(complevel=1, complib='blosc:lz4', shuffle=True)``."""
+    import tables
 
-    # the pipeline's filter: tables.Filters(complevel=1, complib='blosc:lz4', shuffle=True)
-    return dict(hdf5plugin.Blosc(cname="lz4", clevel=1, shuffle=hdf5plugin.Blosc.SHUFFLE))
+    return tables.Filters(complevel=1, complib="blosc:lz4", shuffle=True)
 
 
 # --------------------------------------------------------------------------------- beam map
@@ -177,6 +229,42 @@ class BeamMap:
     def flagged(self) -> np.ndarray:
         """Pixels with any flag set, shape (ny, nx), bool."""
         return np.ascontiguousarray(self.flags.T) != 0
+
+    def with_flag_names(self, names: Sequence[str]) -> "BeamMap":
+        """The same map with the bit names ``names`` (a file's ``flags`` header)."""
+        return BeamMap(self.resid, self.flags, tuple(names))
+
+    def flag_bitmask(self, names: Sequence[str]) -> int:
+        """Bit mask of the flags ``names`` in this map's bit order.
+
+        Names the map does not list are ignored, as the pipeline's ``FlagSet.bitmask(...,
+        unknown='ignore')`` does (a file built before a flag existed cannot carry it); a name
+        that neither the map nor the pipeline knows is an error.
+        """
+        known = set(self.flag_names) | set(PIPELINE_FLAG_NAMES)
+        unknown = [n for n in names if n not in known]
+        if unknown:
+            raise ValueError(
+                f"exclude_flags: unknown flag {unknown[0]!r} (known: {', '.join(sorted(known))})"
+            )
+        mask = 0
+        for i, name in enumerate(self.flag_names):
+            if name in names:
+                mask |= 1 << i
+        return mask
+
+    def excluded(self, exclude_flags: Sequence[str] | None = None) -> np.ndarray:
+        """Pixels with any of ``exclude_flags`` set, shape (ny, nx), bool.
+
+        ``None`` means the pipeline's problem flags (:data:`PROBLEM_FLAGS`); ``()`` excludes
+        nothing. A map without flag names (:attr:`flag_names` empty) excludes any set bit.
+        """
+        names = PROBLEM_FLAGS if exclude_flags is None else tuple(exclude_flags)
+        if not names:
+            return np.zeros(self.shape, bool)
+        if not self.flag_names:
+            return self.flagged
+        return (np.ascontiguousarray(self.flags.T) & self.flag_bitmask(names)) != 0
 
     @cached_property
     def _lut(self) -> tuple[str, np.ndarray, np.ndarray | None]:
@@ -359,18 +447,59 @@ class PhotonList:
 
 
 # ---------------------------------------------------------------------------------- reading
-def _decode_attr(value: Any) -> Any:
-    """HDF5 attribute -> plain Python; ``_UNDECODED`` for opaque values (e.g. pickles)."""
+class _FlagNamesUnpickler(pickle.Unpickler):
+    """Unpickler for the ``flags`` header: builds strings, tuples and lists, and nothing else.
+
+    The 1.x header stores the flag names as a Python tuple, which PyTables pickles (protocol 0).
+    A pickle can name any importable callable; this one refuses every global (``find_class``) and
+    persistent reference, so only the built-in opcodes for str, tuple and list can run.
+    """
+
+    def find_class(self, module: str, name: str) -> Any:
+        raise pickle.UnpicklingError(f"refused global {module}.{name}")
+
+    def persistent_load(self, pid: Any) -> Any:
+        raise pickle.UnpicklingError("refused persistent reference")
+
+
+def unpickle_flag_names(data: bytes) -> tuple[str, ...]:
+    """Flag names from a pickled tuple (or list) of strings, without running arbitrary pickles.
+
+    Raises
+    ------
+    ValueError
+        One line: what the pickle holds instead of a tuple or list of strings.
+    """
+    if len(data) > _MAX_FLAGS_PICKLE:
+        raise ValueError(f"pickle of {len(data)} bytes is too large for a list of flag names")
+    try:
+        value = _FlagNamesUnpickler(io.BytesIO(bytes(data)), encoding="utf-8").load()
+    except Exception as exc:  # any failure of an untrusted pickle is a refusal, in one line
+        reason = " ".join(str(exc).split()) or type(exc).__name__
+        raise ValueError(f"pickle refused ({reason}); only a tuple or list of strings is accepted") from None
+    if not isinstance(value, (tuple, list)) or not all(isinstance(v, str) for v in value):
+        raise ValueError(
+            f"pickle holds a {type(value).__name__}, not a tuple or list of strings"
+        )
+    return tuple(value)
+
+
+def _plain(value: Any) -> Any:
+    """A raw HDF5 attribute value (as h5py reads it) -> plain Python; ``_UNDECODED`` for
+    pickles and opaque data."""
     import h5py
 
     if isinstance(value, h5py.Empty):
         return ""  # PyTables writes '' as a null dataspace
-    if isinstance(value, bytes):
-        if value.startswith(b"\x80") or (value.startswith(b"(") and value.endswith(b".")):
-            return _UNDECODED  # a pickled Python object (PyTables stores lists so): never unpickle
-        return value.decode("utf-8", "replace")
+    if isinstance(value, (bytes, np.bytes_)):
+        raw = bytes(value)
+        if raw.endswith(b"."):
+            return _UNDECODED  # what PyTables takes for a pickle (and would unpickle): never unpickled
+        return raw.decode("utf-8", "replace")
+    if isinstance(value, np.str_):
+        return str(value)
     if isinstance(value, np.void):
-        return _UNDECODED  # PyTables pickles Python objects; never unpickle file content
+        return _UNDECODED
     if isinstance(value, np.generic):
         return value.item()
     if isinstance(value, np.ndarray):
@@ -378,16 +507,74 @@ def _decode_attr(value: Any) -> Any:
             return tuple(v.decode("utf-8", "replace") if isinstance(v, bytes) else str(v) for v in value.ravel())
         if value.dtype.kind == "U":
             return tuple(str(v) for v in value.ravel())
-        if value.dtype.kind in "biuf" and value.size == 1:
-            return value.item()
         if value.dtype.kind in "biuf":
-            return value.tolist()
+            return value.item() if value.size == 1 else value.tolist()
         return _UNDECODED
-    return value
+    if isinstance(value, (str, int, float, bool)):
+        return value
+    return _UNDECODED
 
 
 _UNDECODED = object()
 _PYTABLES_SYSTEM_ATTRS = {"CLASS", "VERSION", "TITLE", "NROWS", "FILTERS", "AUTO_INDEX"}
+_BLOSC_FILTER = 32001  # the HDF5 filter ID of blosc (1.x format), what the pipeline writes
+
+
+class _ChunkReader:
+    """Rows ``[start, stop)`` of a 1-D HDF5 table, blosc-compressed or not.
+
+    h5py decodes the built-in filters itself; a blosc-compressed table (filter 32001) is read
+    chunk by chunk with ``read_direct_chunk`` and decompressed with the ``blosc2`` package
+    (which PyTables brings along; Blosc2 reads the Blosc1 format), so that no HDF5 filter
+    plugin is needed.
+    """
+
+    def __init__(self, dataset: Any, error: Callable[[str], Exception]) -> None:
+        import h5py
+
+        self.ds = dataset
+        plist = dataset.id.get_create_plist()
+        filters = [plist.get_filter(i)[0] for i in range(plist.get_nfilters())]
+        self.blosc = _BLOSC_FILTER in filters
+        if self.blosc and filters != [_BLOSC_FILTER]:
+            raise error(f"photon table filters {filters}: blosc combined with other filters is not supported")
+        for fid in filters:
+            if fid != _BLOSC_FILTER and not h5py.h5z.filter_avail(fid):
+                raise error(f"photon table compressed with HDF5 filter {fid}, which cannot be decoded here")
+        self.chunk = int(dataset.chunks[0]) if dataset.chunks else 0
+
+    def read(self, start: int, stop: int) -> np.ndarray:
+        if not self.blosc or stop <= start:
+            return self.ds[start:stop]
+        import blosc2
+
+        c, dtype, dsid = self.chunk, self.ds.dtype, self.ds.id
+        parts = []
+        for k in range(start // c, (stop - 1) // c + 1):
+            mask, raw = dsid.read_direct_chunk((k * c,))
+            data = raw if mask & 1 else blosc2.decompress(raw)
+            rows = np.frombuffer(data, dtype, count=c)
+            parts.append(rows[max(start - k * c, 0) : min(stop - k * c, c)])
+        return np.concatenate(parts) if len(parts) > 1 else parts[0].copy()
+
+
+def _open_hdf5(path: Path):
+    """Open an HDF5 file read-only with h5py; a one-line :class:`PhotonFileError` if that fails.
+
+    Not PyTables: opening a table node with PyTables unpickles every attribute that looks like
+    a pickle (``tables.AttributeSet.__init__``), which would run code from an untrusted file.
+    """
+    import h5py
+
+    if path.is_dir():
+        raise PhotonFileError(f"{path}: is a directory, not a photon file")
+    if not path.exists():
+        raise PhotonFileError(f"{path}: file not found")
+    try:
+        return h5py.File(path, "r")
+    except (OSError, ValueError):
+        # the library's own message is HDF5 internals; say what it means for the user
+        raise PhotonFileError(f"{path}: not a readable HDF5 file") from None
 
 
 class PhotonTableReader:
@@ -396,8 +583,10 @@ class PhotonTableReader:
     Every check raises :class:`PhotonFileError` with the file name and the problem in one line:
     missing table or beam map, a flag map that does not match the resID map, photons whose resID
     is not in the beam map, times that go backwards within a resID, times past the uint32
-    microsecond range, negative, zero or NaN wavelengths, or (with ``require_wavecal``) a file
-    whose wavelength column still holds phases.
+    microsecond range, negative, zero or NaN wavelengths, a ``flags`` header that is not a
+    pickled tuple of strings, or (with ``require_wavecal``) a file whose wavelength column still
+    holds phases. Attributes are read raw: nothing in the file is unpickled except the ``flags``
+    names, through :func:`unpickle_flag_names`.
 
     Parameters
     ----------
@@ -407,16 +596,8 @@ class PhotonTableReader:
     """
 
     def __init__(self, path: str | os.PathLike, *, require_wavecal: bool = True) -> None:
-        import h5py
-        import hdf5plugin  # noqa: F401  (registers the blosc filter with h5py)
-
         self.path = Path(path)
-        if not self.path.exists():
-            raise PhotonFileError(f"{self.path}: file not found")
-        try:
-            self._file = h5py.File(self.path, "r")
-        except OSError as exc:
-            raise PhotonFileError(f"{self.path}: not a readable HDF5 file ({exc})") from None
+        self._file = _open_hdf5(self.path)
         try:
             self._open(require_wavecal)
         except BaseException:
@@ -426,7 +607,12 @@ class PhotonTableReader:
     def _error(self, problem: str) -> PhotonFileError:
         return PhotonFileError(f"{self.path}: {problem}")
 
+    def _node(self, name: str) -> Any:
+        return self._file[name]
+
     def _open(self, require_wavecal: bool) -> None:
+        import h5py
+
         f = self._file
         for layout, (table, bmap, bflag) in _LAYOUTS.items():
             if table in f:
@@ -436,11 +622,11 @@ class PhotonTableReader:
                 "no photon table (expected /photons/photontable (1.x) or /Photons/PhotonTable (pre-2021))"
             )
         self.layout = layout
-        self._table = f[table]
+        self._table = self._node(table)
         columns = PHOTON_DTYPE.names if layout == "1.x" else LEGACY_PHOTON_DTYPE.names
-        names = self._table.dtype.names or ()
+        names = getattr(getattr(self._table, "dtype", None), "names", None) or ()
         missing = [c for c in columns if c not in names]
-        if self._table.ndim != 1 or missing:
+        if not isinstance(self._table, h5py.Dataset) or self._table.ndim != 1 or missing:
             raise self._error(
                 f"/{table}: missing column(s) {', '.join(missing) or '(not a 1-D table)'}"
                 f" (has {', '.join(names) or 'no columns'})"
@@ -450,18 +636,17 @@ class PhotonTableReader:
             if name not in f:
                 raise self._error(f"no beam map (/{name} missing)")
         try:
-            self.beammap = BeamMap(f[bmap][()], f[bflag][()], ())
+            self.beammap = BeamMap(self._node(bmap)[()], self._node(bflag)[()], ())
         except ValueError as exc:
             raise self._error(str(exc)) from None
         self.header = self._read_header()
         if layout == "1.x":
-            names = self.header.get("flags")
-            if isinstance(names, (tuple, list)) and all(isinstance(n, str) for n in names):
-                object.__setattr__(self.beammap, "flag_names", tuple(names))
+            self.beammap = self.beammap.with_flag_names(self._flag_names())
             self.unix_start = float(self.header.get("UNIXSTR", 0.0) or 0.0)
             exposure = self.header.get("EXPTIME")
             calibrated = self.header.get("wavecal", True)
         else:
+            object.__setattr__(self.beammap, "flag_names", PIPELINE_FLAG_NAMES)
             self.unix_start = float(self.header.get("startTime", 0) or 0)
             exposure = self.header.get("expTime")
             calibrated = self.header.get("isWvlCalibrated", True)
@@ -471,6 +656,7 @@ class PhotonTableReader:
                 "pipeline's wavecal first"
             )
         self.n_rows = int(self._table.shape[0])
+        self._rows = _ChunkReader(self._table, self._error)
         self._exposure_header = None if exposure in (None, "") else float(exposure)
         if self._exposure_header is not None and self._exposure_header * 1e6 > _TIME_LIMIT_US:
             raise self._error(
@@ -478,25 +664,49 @@ class PhotonTableReader:
                 f"microsecond range ({_TIME_LIMIT_US / 1e6:.2f} s)"
             )
 
+    def _raw_attr(self, name: str) -> Any:
+        return self._table.attrs[name]  # h5py: the stored value as it is, never unpickled
+
+    def _user_attrs(self) -> list[str]:
+        return [k for k in self._table.attrs if k not in _PYTABLES_SYSTEM_ATTRS and not k.startswith("FIELD_")]
+
+    def _flag_names(self) -> tuple[str, ...]:
+        """The header's flag names; the pipeline's set when the file has none (as the pipeline)."""
+        if "flags" not in self._table.attrs:
+            return PIPELINE_FLAG_NAMES
+        raw = self._raw_attr("flags")
+        if isinstance(raw, (bytes, np.bytes_)):
+            try:
+                names = unpickle_flag_names(bytes(raw))
+            except ValueError as exc:
+                raise self._error(f"'flags' header attribute refused: {exc}") from None
+        else:
+            names = _plain(raw)
+            if isinstance(names, str):
+                names = (names,) if names else ()
+            if not isinstance(names, tuple) or not all(isinstance(n, str) for n in names):
+                raise self._error("'flags' header attribute is not a list of flag names")
+        return names or PIPELINE_FLAG_NAMES
+
     def _read_header(self) -> dict[str, Any]:
         header: dict[str, Any] = {}
         if self.layout == "1.x":
-            for key in self._table.attrs:
-                if key in _PYTABLES_SYSTEM_ATTRS or key.startswith("FIELD_"):
+            for key in self._user_attrs():
+                if key == "flags":
                     continue
                 try:
-                    value = _decode_attr(self._table.attrs[key])
-                except (OSError, TypeError, ValueError):
+                    value = _plain(self._raw_attr(key))
+                except Exception:  # an attribute of a type that cannot be read: skip it
                     value = _UNDECODED
                 if value is not _UNDECODED:
                     header[key] = value
             return header
         if "header/header" in self._file:
-            rows = self._file["header/header"][()]
+            rows = self._node("header/header")[()]
             if rows.size and rows.dtype.names:
                 row = rows.ravel()[0]
                 for key in rows.dtype.names:
-                    value = _decode_attr(row[key])
+                    value = _plain(row[key])
                     if value is not _UNDECODED and key != "metadata":
                         header[key] = value
         return header
@@ -518,7 +728,7 @@ class PhotonTableReader:
         """
         state = {"resid_sorted": True, "time_sorted": True, "last": None}
         for start in range(0, self.n_rows, rows):
-            block = self._table[start : start + rows]
+            block = self._rows.read(start, min(start + rows, self.n_rows))
             if self.layout == "1.x":
                 resid, time = block["resID"], block["time"]
                 wavelength, weight = block["wavelength"], block["weight"]
@@ -622,14 +832,15 @@ def _temp_sibling(path: Path, tag: str) -> Path:
 
 
 class PhotonTableWriter:
-    """Stream photons into a 1.x-layout photon file, written atomically.
+    """Stream photons into a 1.x-layout photon file, written atomically with PyTables.
 
     Photons arrive in any number of :meth:`append` calls (frame after frame) and are kept in
-    memory only up to ``buffer_photons``; fuller buffers are spilled, sorted, to a scratch file.
-    :meth:`close` merges the sorted blocks resID range by resID range into the final table
-    (sorted by resID then time, blosc:lz4 as in the pipeline), adds the beam map and the header,
-    and moves the file into place with :func:`os.replace`. On an exception inside ``with``, or
-    :meth:`abort`, nothing is left behind.
+    memory only up to ``buffer_photons``; fuller buffers are spilled, sorted, to a raw scratch
+    file. :meth:`close` merges the sorted blocks resID range by resID range into the final table
+    (sorted by resID then time, blosc:lz4 level 1 with byte shuffle, as the pipeline's
+    ``buildhdf``), adds the beam map and the header (:data:`PIPELINE_HEADER_DEFAULTS`, then the
+    ``header`` given), and moves the file into place with :func:`os.replace`. On an exception
+    inside ``with``, or :meth:`abort`, nothing is left behind.
 
     Parameters
     ----------
@@ -658,6 +869,8 @@ class PhotonTableWriter:
         chunk_rows: int = 1 << 16,
     ) -> None:
         self.path = Path(path)
+        if self.path.is_dir():
+            raise PhotonFileError(f"{self.path}: is a directory; give the photon file's name")
         if not self.path.parent.is_dir():
             raise PhotonFileError(f"{self.path}: directory {self.path.parent} does not exist")
         self.beammap = beammap
@@ -669,6 +882,7 @@ class PhotonTableWriter:
         self._buffered = 0
         self._scratch_path: Path | None = None
         self._scratch = None
+        self._scratch_rows = 0
         self._blocks: list[tuple[int, np.ndarray]] = []  # (first row, offsets per resID rank)
         self._ranks = np.sort(beammap.pixel_resid)
         self._stop_us = 0
@@ -721,20 +935,13 @@ class PhotonTableWriter:
         return data[np.lexsort((data["time"], data["resID"]))]
 
     def _spill(self) -> None:
-        import h5py
-
         data = self._sorted_buffer()
         if self._scratch is None:
             self._scratch_path = _temp_sibling(self.path, "scratch")
-            self._scratch = h5py.File(self._scratch_path, "w")
-            self._scratch.create_dataset(
-                "rows", shape=(0,), maxshape=(None,), dtype=PHOTON_DTYPE,
-                chunks=(self.chunk_rows,), **_blosc(),
-            )
-        ds = self._scratch["rows"]
-        first = ds.shape[0]
-        ds.resize((first + data.size,))
-        ds[first:] = data
+            self._scratch = open(self._scratch_path, "wb")
+        data.tofile(self._scratch)
+        first = self._scratch_rows
+        self._scratch_rows += data.size
         self._blocks.append((first, np.searchsorted(data["resID"], np.append(self._ranks, 2**32))))
 
     def _merged(self) -> Iterator[np.ndarray]:
@@ -743,7 +950,8 @@ class PhotonTableWriter:
             yield self._sorted_buffer()
             return
         self._spill()
-        rows = self._scratch["rows"]
+        self._scratch.flush()
+        rows = np.memmap(self._scratch_path, dtype=PHOTON_DTYPE, mode="r", shape=(self._scratch_rows,))
         counts = sum(np.diff(off) for _, off in self._blocks)
         cum = np.concatenate(([0], np.cumsum(counts)))
         r0 = 0
@@ -754,40 +962,31 @@ class PhotonTableWriter:
             data = np.concatenate(parts)
             yield data[np.lexsort((data["time"], data["resID"]))]
             r0 = r1
+        del rows
 
     def close(self) -> Path:
         """Write the final table, beam map and header; move the file into place."""
-        import h5py
+        import tables
 
         if self._closed:
             return self.path
         tmp = _temp_sibling(self.path, "tmp")
         try:
-            with h5py.File(tmp, "w") as f:
-                _pytables_group_attrs(f, "MKID Photon File", root=True)
-                grp = f.create_group("photons")
-                _pytables_group_attrs(grp, "Photon Information")
-                table = grp.create_dataset(
-                    "photontable", shape=(0,), maxshape=(None,), dtype=PHOTON_DTYPE,
-                    chunks=(self.chunk_rows,), **_blosc(),
+            with tables.open_file(str(tmp), "w", title="MKID Photon File") as f:
+                group = f.create_group("/", "photons", "Photon Information")
+                table = f.create_table(
+                    group, "photontable", description=PHOTON_DTYPE, title="Photon Datatable",
+                    expectedrows=max(self.n_photons, 1), filters=_pipeline_filters(),
+                    chunkshape=(self.chunk_rows,),
                 )
-                n = 0
                 for data in self._merged():
-                    table.resize((n + data.size,))
-                    table[n:] = data
-                    n += data.size
-                _pytables_table_attrs(table, "Photon Datatable", n)
+                    table.append(data)
+                table.flush()
                 for key, value in self._header().items():
-                    _set_attr(table, key, value)
-                bm = f.create_group("beammap")
-                _pytables_group_attrs(bm, "Beammap Information")
-                for name, arr, title in (
-                    ("map", self.beammap.resid.astype(np.int64), "resID map"),
-                    ("flag", self.beammap.flags, "flag map"),
-                ):
-                    ds = bm.create_dataset(name, data=arr)
-                    for k, v in (("CLASS", "ARRAY"), ("VERSION", "2.4"), ("TITLE", title), ("FLAVOR", "numpy")):
-                        ds.attrs[k] = np.bytes_(v)
+                    table.attrs[key] = value
+                bm = f.create_group("/", "beammap", "Beammap Information", filters=_pipeline_filters())
+                f.create_array(bm, "map", self.beammap.resid.astype(np.int64), "resID map")
+                f.create_array(bm, "flag", self.beammap.flags, "flag map")
             os.replace(tmp, self.path)
         except BaseException:
             tmp.unlink(missing_ok=True)
@@ -811,24 +1010,25 @@ class PhotonTableWriter:
             self._scratch_path = None
 
     def _header(self) -> dict[str, Any]:
+        """The header: every key the pipeline reads, then the caller's keys.
+
+        Values go to PyTables as Python objects, so they are stored as the pipeline stores them:
+        the ``flags`` tuple pickled, booleans as HDF5 bitfields, ``''`` as an empty string.
+        """
         exposure = self._stop_us / 1e6
-        header: dict[str, Any] = {
-            "wavecal": "polypwfs simulation: measured wavelengths in nm",
-            "flatcal": "",
-            "speccal": "",
-            "pixcal": False,
-            "lincal": False,
-            "cosmiccal": False,
-            "flags": np.array(self.beammap.flag_names or FLAG_NAMES, dtype=object),
+        header: dict[str, Any] = dict(PIPELINE_HEADER_DEFAULTS)
+        header.update({
+            "flags": tuple(self.beammap.flag_names or FLAG_NAMES),
             "UNIXSTR": self.unix_start,
             "UNIXEND": self.unix_start + exposure,
             "EXPTIME": exposure,
-            "M_BMAP": "",
-            "data_path": "",
-        }
-        header.update(self.header)
-        import h5py
-
+        })
+        user = dict(self.header)
+        if "M_BMAP" in user:  # the pre-1.9 name of the beam-map file key
+            user.setdefault("E_BMAP", user.pop("M_BMAP"))
+        for key in ("flags", "UNIXSTR", "UNIXEND", "EXPTIME"):
+            user.pop(key, None)  # these describe the data written, not the caller's wishes
+        header.update(user)
         out = {}
         for key, value in header.items():
             if value is None:
@@ -836,47 +1036,15 @@ class PhotonTableWriter:
             if isinstance(value, dict):
                 value = json.dumps(value, default=str)
             elif isinstance(value, np.ndarray) and value.dtype == object:
-                value = np.array([str(v) for v in value], dtype=h5py.string_dtype())
-            elif isinstance(value, (list, tuple)) and all(isinstance(v, str) for v in value):
-                value = np.array(value, dtype=h5py.string_dtype())
-            elif isinstance(value, (list, tuple)):
+                value = tuple(str(v) for v in value)
+            elif isinstance(value, list) and all(isinstance(v, str) for v in value):
+                value = tuple(value)
+            elif isinstance(value, list):
                 value = np.asarray(value)
+            elif isinstance(value, np.generic):
+                value = value.item()
             out[key] = value
         return out
-
-
-def _set_attr(node: Any, key: str, value: Any) -> None:
-    """Set an attribute as PyTables would: booleans as 8-bit HDF5 bitfields (h5py's default,
-    an enum, is a type PyTables cannot read)."""
-    import h5py
-
-    if isinstance(value, (bool, np.bool_)):
-        if key in node.attrs:
-            del node.attrs[key]
-        space = h5py.h5s.create(h5py.h5s.SCALAR)
-        attr = h5py.h5a.create(node.id, key.encode(), h5py.h5t.NATIVE_B8, space)
-        attr.write(np.array(value, dtype=np.uint8), mtype=h5py.h5t.NATIVE_B8)
-        attr.close()
-    else:
-        node.attrs[key] = value
-
-
-def _pytables_group_attrs(group: Any, title: str, root: bool = False) -> None:
-    # the attributes PyTables puts on its nodes, so that PyTables-based readers see a native file
-    group.attrs["CLASS"] = np.bytes_("GROUP")
-    group.attrs["VERSION"] = np.bytes_("1.0")
-    group.attrs["TITLE"] = np.bytes_(title)
-    if root:
-        group.attrs["PYTABLES_FORMAT_VERSION"] = np.bytes_("2.1")
-
-
-def _pytables_table_attrs(table: Any, title: str, nrows: int) -> None:
-    table.attrs["CLASS"] = np.bytes_("TABLE")
-    table.attrs["VERSION"] = np.bytes_("2.7")
-    table.attrs["TITLE"] = np.bytes_(title)
-    table.attrs["NROWS"] = np.int64(nrows)
-    for i, name in enumerate(PHOTON_DTYPE.names):
-        table.attrs[f"FIELD_{i}_NAME"] = np.bytes_(name)
 
 
 def write_photon_table(
@@ -972,7 +1140,7 @@ class _Binner:
     """
 
     def __init__(self, beammap: BeamMap, bands: Sequence[Any], n_frame: int, frame_of: Callable,
-                 pixel_major: bool, include_flagged: bool, weighted: bool) -> None:
+                 pixel_major: bool, excluded: np.ndarray, weighted: bool) -> None:
         self.bands = list(bands)
         self.lookup = _BandLookup(self.bands)
         self.beammap = beammap
@@ -987,10 +1155,9 @@ class _Binner:
             self.s_rank, self.s_frame, self.s_band = 1, nb1 * nr2, nr2
         self.pixel_major = pixel_major
         rank_term = np.arange(self.n_rank, dtype=np.int64)
-        flagged_rank = beammap.flagged.ravel()[self.rank_pixel]
-        if not include_flagged:
-            rank_term[flagged_rank] = self.n_rank
-        self.flagged = beammap.flagged if not include_flagged else np.zeros(beammap.shape, bool)
+        excluded = np.asarray(excluded, bool)
+        rank_term[excluded.ravel()[self.rank_pixel]] = self.n_rank
+        self.flagged = excluded
         unknown = (self.n_rank + 1) * self.s_rank
         top = int(rank_resid.max()) + 1 if rank_resid.size else 0
         if top <= max(1 << 22, 8 * self.n_rank):
@@ -1084,12 +1251,83 @@ def _looks_sorted(resid: np.ndarray) -> bool:
     return bool(np.all(sample[1:] >= sample[:-1]))
 
 
-def _fixed_rate_frames(frame_rate: float, exposure: float) -> tuple[int, Callable, np.ndarray, np.ndarray]:
-    """Number of complete frames, time -> frame function, and frame start/stop times [s]."""
+class BinningError(ValueError):
+    """A binning request that cannot be met; ``field`` names the argument to blame.
+
+    ``str(error)`` is ``"<field>: <problem>"``; a command line shows ``problem`` after the flag
+    the user typed (``--frame-rate``, ``--snr-photons``, ``--exclude-flags``).
+    """
+
+    def __init__(self, field: str, problem: str) -> None:
+        super().__init__(f"{field}: {problem}")
+        self.field, self.problem = field, problem
+
+
+def available_memory() -> int:
+    """Memory available to a new allocation [bytes]: ``MemAvailable`` of /proc/meminfo (Linux),
+    else the free physical pages."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    try:
+        return int(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+    except (ValueError, OSError, AttributeError):
+        return 1 << 62  # unknown: do not refuse
+
+
+def _format_bytes(n: float) -> str:
+    for unit, size in (("TiB", 2**40), ("GiB", 2**30), ("MiB", 2**20)):
+        if n >= size:
+            return f"{n / size:.1f} {unit}"
+    return f"{n / 1024:.1f} KiB"
+
+
+def binning_memory(n_frame: int, n_pixels: int, n_band: int, weighted: bool = False) -> int:
+    """Bytes that binning into ``n_frame`` frames needs at most.
+
+    The cube ``(n_pixels + 2) (n_frame + 1) (n_band + 1)`` of uint32 counts (float64 when
+    weighted), once more for the frames handed out when the resIDs are not in pixel order, and
+    the frame start/stop times.
+    """
+    cells = (n_pixels + 2) * (n_frame + 1) * (n_band + 1)
+    return int(2 * cells * (8 if weighted else 4) + 16 * (n_frame + 1))
+
+
+def _check_memory(field: str, what: str, n_frame: int, n_pixels: int, n_band: int, weighted: bool) -> None:
+    need = binning_memory(n_frame, n_pixels, n_band, weighted)
+    have = available_memory()
+    if need > have:
+        raise BinningError(
+            field,
+            f"{what} {n_frame:,} frames of {n_band} bands x {n_pixels:,} pixels, which need "
+            f"{_format_bytes(need)} of memory; this machine has {_format_bytes(have)} available",
+        )
+
+
+def _fixed_rate_frames(frame_rate: float, exposure: float, n_pixels: int = 0, n_band: int = 0,
+                       weighted: bool = False) -> tuple[int, Callable, np.ndarray, np.ndarray]:
+    """Number of complete frames, time -> frame function, and frame start/stop times [s].
+
+    Refuses (:class:`BinningError` on ``frame_rate``) a rate that gives no complete frame in
+    ``exposure`` or more frames than memory holds (for ``n_pixels`` pixels and ``n_band`` bands).
+    """
     if not (frame_rate > 0 and math.isfinite(frame_rate)):
-        raise ValueError(f"frame_rate: must be a positive number of Hz, got {frame_rate!r}")
+        raise BinningError("frame_rate", f"must be a positive number of Hz, got {frame_rate!r}")
     period_us = Fraction(10**6) / Fraction(frame_rate).limit_denominator(10**6)
     n_frame = int(math.floor(Fraction(exposure).limit_denominator(10**9) * 10**6 / period_us + Fraction(1, 10**9)))
+    if n_frame < 1:
+        raise BinningError(
+            "frame_rate",
+            f"{frame_rate:g} Hz gives no complete frame in the {exposure:g} s exposure (one frame "
+            f"lasts {1 / frame_rate:g} s); use at least {1 / exposure:.6g} Hz" if exposure > 0
+            else "the exposure is empty: no frame can be made",
+        )
+    if n_pixels:
+        _check_memory("frame_rate", f"{frame_rate:g} Hz over {exposure:g} s makes", n_frame, n_pixels, n_band, weighted)
     p, q = period_us.numerator, period_us.denominator
     cap = n_frame  # photons after the last complete frame go to the overflow frame
     if q == 1 and p < 2**32:
@@ -1116,11 +1354,12 @@ def _snr_frames(times_us: np.ndarray, n_photons: int) -> tuple[int, Callable, np
     """Frames of ``n_photons`` pupil photons each (see :func:`bin_photons`)."""
     n_photons = int(n_photons)
     if n_photons < 1:
-        raise ValueError(f"snr_photons: must be >= 1, got {n_photons}")
+        raise BinningError("snr_photons", f"must be >= 1 photon per frame, got {n_photons}")
     times = np.sort(times_us)
     if times.size < n_photons:
-        raise ValueError(
-            f"snr_photons: only {times.size} photons in the pupil, fewer than snr_photons = {n_photons}"
+        raise BinningError(
+            "snr_photons",
+            f"only {times.size} in-band photons in the pupil, fewer than one frame of {n_photons}",
         )
     stops = []
     first = 0  # index of the first photon of the current frame
@@ -1142,14 +1381,13 @@ def _snr_frames(times_us: np.ndarray, n_photons: int) -> tuple[int, Callable, np
     return n_frame, frame_of, starts * 1e-6, stops * 1e-6
 
 
-def _pupil_selector(beammap: BeamMap, pupil: np.ndarray | None, include_flagged: bool) -> np.ndarray:
+def _pupil_selector(beammap: BeamMap, pupil: np.ndarray | None, excluded: np.ndarray) -> np.ndarray:
     """Boolean per flat pixel: counts towards the photons-per-frame target."""
     ny, nx = beammap.shape
     sel = np.ones(ny * nx, bool) if pupil is None else np.asarray(pupil, bool).ravel().copy()
     if sel.size != ny * nx:
         raise ValueError(f"pupil: mask shape {np.shape(pupil)} does not match the array {beammap.shape}")
-    if not include_flagged:
-        sel &= ~beammap.flagged.ravel()
+    sel &= ~excluded.ravel()
     return sel
 
 
@@ -1166,7 +1404,7 @@ def _dataset(binner: _Binner, starts: np.ndarray, stops: np.ndarray, attrs: dict
             "out_of_band": (("time", "y", "x"), out_of_band, {
                 "long_name": "photons whose measured wavelength is outside every band"}),
             "flagged": (("y", "x"), binner.flagged.astype(np.uint8), {
-                "long_name": "flagged pixel (its photons are not binned)"}),
+                "long_name": "pixel excluded by its flags (its photons are not binned)"}),
         },
         coords={
             "time": ("time", np.asarray(starts, float), {"units": "s", "long_name": "frame start"}),
@@ -1187,7 +1425,18 @@ def _dataset(binner: _Binner, starts: np.ndarray, stops: np.ndarray, attrs: dict
 
 def _check_mode(frame_rate: float | None, snr_photons: int | None) -> None:
     if (frame_rate is None) == (snr_photons is None):
-        raise ValueError("binning: give exactly one of frame_rate (Hz) or snr_photons (photons per frame)")
+        raise BinningError("frame_rate", "give exactly one of frame_rate (Hz) or snr_photons (photons per frame)")
+
+
+def _excluded(beammap: BeamMap, exclude_flags: Sequence[str] | None, include_flagged: bool) -> np.ndarray:
+    if include_flagged:
+        if exclude_flags:
+            raise BinningError("exclude_flags", "give exclude_flags or include_flagged, not both")
+        return np.zeros(beammap.shape, bool)
+    try:
+        return beammap.excluded(exclude_flags)
+    except ValueError as exc:
+        raise BinningError("exclude_flags", str(exc).split(": ", 1)[-1]) from None
 
 
 def bin_photons(
@@ -1197,6 +1446,7 @@ def bin_photons(
     frame_rate: float | None = None,
     snr_photons: int | None = None,
     pupil: np.ndarray | None = None,
+    exclude_flags: Sequence[str] | None = None,
     include_flagged: bool = False,
     weighted: bool = False,
 ):
@@ -1205,15 +1455,16 @@ def bin_photons(
     Two frame clocks:
 
     * ``frame_rate`` [Hz]: frame ``k`` covers ``[k, k+1) / frame_rate`` after ``unix_start``;
-      only complete frames within ``exposure`` are kept.
+      only complete frames within ``exposure`` are kept (a rate that gives none is refused).
     * ``snr_photons = N``: a frame closes at the end of the microsecond tick in which it
-      received its N-th in-band photon on an unflagged pixel of ``pupil`` (the adaptive frame
+      received its N-th in-band photon on a kept pixel of ``pupil`` (the adaptive frame
       rate: fixed photon noise per frame). Frames hold N photons, or a few more when several
       arrive in the closing tick; the incomplete last frame is not kept.
 
     Nothing is dropped silently: the attributes ``n_outside_frames``, ``n_flagged_pixels``,
     ``n_out_of_band`` and ``n_binned`` add up to ``n_photons``, and ``out_of_band`` holds the
-    photons outside every band per frame and pixel.
+    photons outside every band per frame and pixel. The memory the frames need is estimated
+    first (:func:`binning_memory`); more than is available raises :class:`BinningError`.
 
     Parameters
     ----------
@@ -1225,40 +1476,54 @@ def bin_photons(
     snr_photons : int, optional
         Photons per frame in the pupil.
     pupil : ndarray of bool, shape (ny, nx), optional
-        Pixels that count towards ``snr_photons`` (default: all unflagged pixels).
+        Pixels that count towards ``snr_photons`` (default: all kept pixels).
+    exclude_flags : sequence of str, optional
+        Pixel flags whose photons are not binned (counted in ``n_flagged_pixels``); default the
+        pipeline's problem flags :data:`PROBLEM_FLAGS`; ``()`` keeps every pixel.
     include_flagged : bool
-        Bin photons on flagged pixels too (default: count them in ``n_flagged_pixels``).
+        Same as ``exclude_flags=()``.
     weighted : bool
         Sum the ``weight`` column instead of counting photons.
 
     Returns
     -------
     xarray.Dataset
-        ``counts`` (time, band, y, x), ``out_of_band`` (time, y, x), ``flagged`` (y, x);
-        coordinates ``time`` / ``time_stop`` (frame start / stop [s]), ``band`` (names),
-        ``band_start`` / ``band_end`` / ``band_centre`` [m].
+        ``counts`` (time, band, y, x), ``out_of_band`` (time, y, x), ``flagged`` (y, x: the
+        excluded pixels); coordinates ``time`` / ``time_stop`` (frame start / stop [s]),
+        ``band`` (names), ``band_start`` / ``band_end`` / ``band_centre`` [m]; attribute
+        ``exclude_flags`` (the names, comma-separated).
     """
     _check_mode(frame_rate, snr_photons)
     bands = list(bands)
+    bm = photons.beammap
+    excluded = _excluded(bm, exclude_flags, include_flagged)
     if snr_photons is not None:
-        sel = _pupil_selector(photons.beammap, pupil, include_flagged)
+        sel = _pupil_selector(bm, pupil, excluded)
         in_band = _BandLookup(bands)(photons.wavelength_nm) < len(bands)
         counted = in_band & sel[photons.pixel]
         n_frame, frame_of, starts, stops = _snr_frames(photons.time_us[counted], snr_photons)
+        _check_memory("snr_photons", f"{snr_photons} photons per frame make", n_frame, bm.n_pixels, len(bands), weighted)
     else:
-        n_frame, frame_of, starts, stops = _fixed_rate_frames(frame_rate, photons.exposure)
+        n_frame, frame_of, starts, stops = _fixed_rate_frames(frame_rate, photons.exposure, bm.n_pixels, len(bands), weighted)
     pixel_major = _looks_sorted(photons.resid)
-    binner = _Binner(photons.beammap, bands, n_frame, frame_of, pixel_major, include_flagged, weighted)
+    binner = _Binner(bm, bands, n_frame, frame_of, pixel_major, excluded, weighted)
     binner.add(photons.resid, photons.time_us, photons.wavelength_nm, photons.weight if weighted else None)
-    attrs = {
+    attrs = _frame_attrs(frame_rate, snr_photons, photons.unix_start, photons.exposure,
+                         str(photons.header.get("source", "photon list")), bm, exclude_flags, include_flagged)
+    return _dataset(binner, starts, stops, attrs)
+
+
+def _frame_attrs(frame_rate, snr_photons, unix_start, exposure, source, bm, exclude_flags, include_flagged):
+    names = () if include_flagged else (PROBLEM_FLAGS if exclude_flags is None else tuple(exclude_flags))
+    return {
         "frame_mode": "fixed_rate" if frame_rate is not None else "fixed_photons",
         "frame_rate": float(frame_rate) if frame_rate is not None else 0.0,
         "snr_photons": int(snr_photons) if snr_photons is not None else 0,
-        "unix_start": float(photons.unix_start),
-        "exposure": float(photons.exposure),
-        "source": str(photons.header.get("source", "photon list")),
+        "unix_start": float(unix_start),
+        "exposure": float(exposure) if exposure is not None else float("nan"),
+        "source": source,
+        "exclude_flags": ",".join(names) if bm.flag_names or not names else "any flag",
     }
-    return _dataset(binner, starts, stops, attrs)
 
 
 def bin_photon_file(
@@ -1268,6 +1533,7 @@ def bin_photon_file(
     frame_rate: float | None = None,
     snr_photons: int | None = None,
     pupil: np.ndarray | None = None,
+    exclude_flags: Sequence[str] | None = None,
     include_flagged: bool = False,
     weighted: bool = False,
     require_wavecal: bool = True,
@@ -1282,36 +1548,32 @@ def bin_photon_file(
     bands = list(bands)
     with PhotonTableReader(path, require_wavecal=require_wavecal) as reader:
         bm = reader.beammap
+        excluded = _excluded(bm, exclude_flags, include_flagged)
         if snr_photons is not None:
-            sel = _pupil_selector(bm, pupil, include_flagged)
+            sel = _pupil_selector(bm, pupil, excluded)
             lookup = _BandLookup(bands)
             times = [t[(lookup(w) < len(bands)) & sel[bm.pixel_of(r)]]
                      for r, t, w, _ in reader.chunks(chunk_rows)]
             times = np.concatenate(times) if times else np.zeros(0, np.uint32)
             n_frame, frame_of, starts, stops = _snr_frames(times, snr_photons)
+            _check_memory("snr_photons", f"{snr_photons} photons per frame make", n_frame, bm.n_pixels, len(bands), weighted)
             exposure = reader.exposure
         else:
             exposure = reader.exposure
             if exposure is None:  # no EXPTIME: the last photon ends the exposure
                 last = max((int(t.max()) for _, t, _, _ in reader.chunks(chunk_rows) if t.size), default=-1)
                 exposure = (last + 1) * 1e-6
-            n_frame, frame_of, starts, stops = _fixed_rate_frames(frame_rate, exposure)
+            n_frame, frame_of, starts, stops = _fixed_rate_frames(frame_rate, exposure, bm.n_pixels, len(bands), weighted)
         binner = None
         for resid, time, wl, w in reader.chunks(chunk_rows):
             if binner is None:
-                binner = _Binner(bm, bands, n_frame, frame_of, _looks_sorted(resid), include_flagged, weighted)
+                binner = _Binner(bm, bands, n_frame, frame_of, _looks_sorted(resid), excluded, weighted)
             binner.add(resid, time, wl, w if weighted else None)
         if binner is None:
-            binner = _Binner(bm, bands, n_frame, frame_of, True, include_flagged, weighted)
-        attrs = {
-            "frame_mode": "fixed_rate" if frame_rate is not None else "fixed_photons",
-            "frame_rate": float(frame_rate) if frame_rate is not None else 0.0,
-            "snr_photons": int(snr_photons) if snr_photons is not None else 0,
-            "unix_start": float(reader.unix_start),
-            "exposure": float(exposure) if exposure is not None else float("nan"),
-            "source": str(Path(path)),
-            "layout": reader.layout,
-        }
+            binner = _Binner(bm, bands, n_frame, frame_of, True, excluded, weighted)
+        attrs = _frame_attrs(frame_rate, snr_photons, reader.unix_start, exposure, str(Path(path)), bm,
+                             exclude_flags, include_flagged)
+        attrs["layout"] = reader.layout
     return _dataset(binner, starts, stops, attrs)
 
 
