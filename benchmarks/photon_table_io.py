@@ -5,7 +5,9 @@ weight; blosc:lz4, level 1, byte shuffle -- the pipeline's filter) of ``--photon
 (default 1e8, a MEC-class array at its 5000 counts/pixel/s cap for 1 s), sorted by resID as the
 pipeline writes it, with PyTables. Then, best of ``--repeats``, on one core (blosc threads 1):
 
-* ``read_*_s``: read every row, chunk by chunk (``--read-rows`` rows a step), with each library;
+* ``read_*_s``: read every row, chunk by chunk (``--read-rows`` rows a step), with each library (h5py + hdf5plugin only where hdf5plugin is installed);
+* ``*_polypwfs_s``: polypwfs' own reader (h5py, blosc chunks decoded with blosc2 through
+  ``read_direct_chunk``, every row validated), the one ``polypwfs mkid bin`` uses;
 * ``bin_*_s``: the same read feeding polypwfs' binning into 500 Hz frames of the Z, Y, J, H
   bands (the work of ``polypwfs mkid bin``), with each library;
 * ``install_*_mb``: the size on disk of what each library adds to the environment (h5py itself
@@ -67,16 +69,23 @@ def write_table(path: Path, n: int, chunk_rows: int, seconds: float, rng: np.ran
         table = f.create_table("/photons", "photontable", PHOTON_DTYPE, createparents=True,
                                filters=filters, expectedrows=n, chunkshape=(chunk_rows,))
         step = 1 << 22
-        resid_all = np.repeat(np.sort(bm.pixel_resid), per_pixel)  # sorted by resID
+        rank = np.repeat(np.arange(bm.n_pixels), per_pixel)  # sorted by resID
+        first = np.concatenate(([0], np.cumsum(per_pixel)))  # first row of each pixel
+        resid_sorted = np.sort(bm.pixel_resid)
         for i in range(0, n, step):
             rows = np.empty(min(step, n - i), PHOTON_DTYPE)
-            rows["resID"] = resid_all[i : i + step]
-            rows["time"] = rng.integers(0, int(seconds * 1e6), rows.size)
+            r = rank[i : i + step]
+            rows["resID"] = resid_sorted[r]
+            # the j-th photon of a pixel with c photons at (j + u) / c of the exposure: sorted in time
+            j = np.arange(i, i + rows.size) - first[r]
+            rows["time"] = ((j + rng.random(rows.size)) / per_pixel[r] * seconds * 1e6).astype(np.uint32)
             rows["wavelength"] = rng.uniform(800.0, 1800.0, rows.size)
             rows["weight"] = 1.0
             table.append(rows)
         f.create_array("/beammap", "map", bm.resid.astype(np.int64), createparents=True)
         f.create_array("/beammap", "flag", bm.flags)
+        table.attrs["EXPTIME"] = seconds
+        table.attrs["wavecal"] = "benchmark"
 
 
 def blocks_pytables(path: Path, step: int):
@@ -87,6 +96,17 @@ def blocks_pytables(path: Path, step: int):
         table = f.get_node("/photons/photontable")
         for i in range(0, table.nrows, step):
             yield table.read(i, i + step)
+
+
+def blocks_polypwfs(path: Path, step: int):
+    """polypwfs' reader: h5py, blosc chunks decoded with blosc2 (no filter plugin), validated."""
+    from polypwfs.wfs.photons import PhotonTableReader
+
+    with PhotonTableReader(path) as reader:
+        for resid, time_us, wavelength, weight in reader.chunks(step):
+            rows = np.empty(resid.size, PHOTON_DTYPE)
+            rows["resID"], rows["time"], rows["wavelength"] = resid, time_us, wavelength
+            yield rows
 
 
 def blocks_h5py(path: Path, step: int):
@@ -129,13 +149,16 @@ def main() -> None:
         bm = BeamMap.regular(SHAPE)
         n_frame, frame_of, _, _ = _fixed_rate_frames(FRAME_RATE, seconds)
         results = {}
-        for name, blocks in (("pytables", blocks_pytables), ("h5py", blocks_h5py)):
+        readers = [("pytables", blocks_pytables), ("polypwfs", blocks_polypwfs)]
+        if importlib.util.find_spec("hdf5plugin") is not None:
+            readers.append(("h5py", blocks_h5py))
+        for name, blocks in readers:
             def read() -> None:
                 got = sum(b.size for b in blocks(path, args.read_rows))
                 assert got == n
 
             def binning() -> None:
-                binner = _Binner(bm, bands, n_frame, frame_of, True, False, False)
+                binner = _Binner(bm, bands, n_frame, frame_of, True, np.zeros(bm.shape, bool), False)
                 for b in blocks(path, args.read_rows):
                     binner.add(b["resID"], b["time"], b["wavelength"])
                 assert binner.cube.sum() == n
@@ -153,9 +176,11 @@ def main() -> None:
             "install_pytables_blosc2_mb": round(package_mb("tables", "blosc2", "numexpr", "ndindex", "msgpack", "cpuinfo"), 1),
             "install_hdf5plugin_mb": round(package_mb("hdf5plugin"), 1),
             "read_pytables_s": round(results["pytables"][0], 3),
-            "read_h5py_s": round(results["h5py"][0], 3),
+            "read_h5py_hdf5plugin_s": round(results["h5py"][0], 3) if "h5py" in results else None,
+            "read_polypwfs_s": round(results["polypwfs"][0], 3),
             "bin_pytables_s": round(results["pytables"][1], 3),
-            "bin_h5py_s": round(results["h5py"][1], 3),
+            "bin_h5py_hdf5plugin_s": round(results["h5py"][1], 3) if "h5py" in results else None,
+            "bin_polypwfs_s": round(results["polypwfs"][1], 3),
         }))
     finally:
         shutil.rmtree(folder, ignore_errors=True)

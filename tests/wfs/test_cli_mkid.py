@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import h5py
+import tables
 import numpy as np
 import pytest
 import typer
@@ -67,8 +67,8 @@ def test_bin_colour_case_and_adaptive_frames(app, photon_file, tmp_path):
         (["--bands", "9", "--frame-rate", "500"], "unknown colour case 9"),
         (["--bands", "Z"], "give exactly one of --frame-rate"),
         (["--bands", "Z", "--frame-rate", "500", "--snr-photons", "10"], "give exactly one of"),
-        (["--bands", "Z", "--frame-rate", "-5"], "frame_rate: must be a positive number"),
-        (["--bands", "Z", "--snr-photons", "100000000"], "fewer than snr_photons"),
+        (["--bands", "Z", "--frame-rate", "-5"], "--frame-rate -5: must be a positive number of Hz"),
+        (["--bands", "Z", "--snr-photons", "100000000"], "--snr-photons 100000000: only"),
     ],
 )
 def test_bad_options_exit_2_with_one_line(app, photon_file, tmp_path, args, message):
@@ -80,10 +80,8 @@ def test_bad_options_exit_2_with_one_line(app, photon_file, tmp_path, args, mess
 
 
 def test_bad_file_exits_2_naming_the_file(app, photon_file, tmp_path):
-    with h5py.File(photon_file, "a") as f:
-        rows = f["photons/photontable"][()]
-        rows["wavelength"][3] = -1.0
-        f["photons/photontable"][...] = rows
+    with tables.open_file(str(photon_file), "a") as f:
+        f.root.photons.photontable.modify_column(3, 4, column=np.array([-1.0], np.float32), colname="wavelength")
     result = _run(app, "mkid", "bin", photon_file, "--frame-rate", "500", "--out", tmp_path / "x.nc")
     assert result.exit_code == 2
     line = result.output.strip()
