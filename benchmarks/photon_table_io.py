@@ -6,6 +6,8 @@ weight; blosc:lz4, level 1, byte shuffle -- the pipeline's filter) of ``--photon
 pipeline writes it, with PyTables. Then, best of ``--repeats``, on one core (blosc threads 1):
 
 * ``read_*_s``: read every row, chunk by chunk (``--read-rows`` rows a step), with each library (h5py + hdf5plugin only where hdf5plugin is installed);
+* ``*_h5py_blosc2_s``: h5py reading the raw chunks (``read_direct_chunk``), blosc2
+  decompressing them: the decoder polypwfs uses, without its validation;
 * ``*_polypwfs_s``: polypwfs' own reader (h5py, blosc chunks decoded with blosc2 through
   ``read_direct_chunk``, every row validated), the one ``polypwfs mkid bin`` uses;
 * ``bin_*_s``: the same read feeding polypwfs' binning into 500 Hz frames of the Z, Y, J, H
@@ -109,6 +111,19 @@ def blocks_polypwfs(path: Path, step: int):
             yield rows
 
 
+def blocks_blosc2_direct(path: Path, step: int):
+    """h5py reading the raw chunks, blosc2 decompressing them (polypwfs' decoder, no validation)."""
+    import h5py
+
+    from polypwfs.wfs.photons import _ChunkReader
+
+    with h5py.File(path, "r") as f:
+        ds = f["photons/photontable"]
+        rows = _ChunkReader(ds, ValueError)
+        for i in range(0, ds.shape[0], step):
+            yield rows.read(i, min(i + step, ds.shape[0]))
+
+
 def blocks_h5py(path: Path, step: int):
     import h5py
     import hdf5plugin  # noqa: F401  (the blosc filter)
@@ -149,7 +164,7 @@ def main() -> None:
         bm = BeamMap.regular(SHAPE)
         n_frame, frame_of, _, _ = _fixed_rate_frames(FRAME_RATE, seconds)
         results = {}
-        readers = [("pytables", blocks_pytables), ("polypwfs", blocks_polypwfs)]
+        readers = [("pytables", blocks_pytables), ("blosc2", blocks_blosc2_direct), ("polypwfs", blocks_polypwfs)]
         if importlib.util.find_spec("hdf5plugin") is not None:
             readers.append(("h5py", blocks_h5py))
         for name, blocks in readers:
@@ -177,9 +192,11 @@ def main() -> None:
             "install_hdf5plugin_mb": round(package_mb("hdf5plugin"), 1),
             "read_pytables_s": round(results["pytables"][0], 3),
             "read_h5py_hdf5plugin_s": round(results["h5py"][0], 3) if "h5py" in results else None,
+            "read_h5py_blosc2_s": round(results["blosc2"][0], 3),
             "read_polypwfs_s": round(results["polypwfs"][0], 3),
             "bin_pytables_s": round(results["pytables"][1], 3),
             "bin_h5py_hdf5plugin_s": round(results["h5py"][1], 3) if "h5py" in results else None,
+            "bin_h5py_blosc2_s": round(results["blosc2"][1], 3),
             "bin_polypwfs_s": round(results["polypwfs"][1], 3),
         }))
     finally:

@@ -765,13 +765,17 @@ class PhotonTableReader:
         return resid.astype(np.uint32, copy=False), time.astype(np.uint32, copy=False)
 
     def _check_wavelengths(self, wavelength: np.ndarray, start: int) -> None:
+        if wavelength.size == 0:
+            return
+        lo, hi = wavelength.min(), wavelength.max()  # NaN propagates into both
+        if lo > 0 and hi < np.inf:
+            return
         bad = ~(wavelength > 0) | ~np.isfinite(wavelength)
-        if bad.any():
-            first = int(np.flatnonzero(bad)[0])
-            raise self._error(
-                f"{int(bad.sum())} photons have negative, zero or non-finite wavelengths "
-                f"(first: {float(wavelength[first])!r} nm at row {start + first})"
-            )
+        first = int(np.flatnonzero(bad)[0])
+        raise self._error(
+            f"{int(bad.sum())} photons have negative, zero or non-finite wavelengths "
+            f"(first: {float(wavelength[first])!r} nm at row {start + first})"
+        )
 
     def _check_order(self, resid: np.ndarray, time: np.ndarray, start: int, state: dict) -> None:
         if resid.size == 0:
@@ -780,20 +784,22 @@ class PhotonTableReader:
             resid = np.concatenate(([state["last"][0]], resid))
             time = np.concatenate(([state["last"][1]], time))
             start -= 1
-        dr = np.diff(resid.astype(np.int64))
-        dt = np.diff(time.astype(np.int64))
-        if state["resid_sorted"] and (dr < 0).any():
+        # comparisons of neighbours in the columns' own unsigned type (no int64 differences)
+        r0, r1, t0, t1 = resid[:-1], resid[1:], time[:-1], time[1:]
+        if state["resid_sorted"] and (r1 < r0).any():
             state["resid_sorted"] = False
-        if state["time_sorted"] and (dt < 0).any():
+        if state["time_sorted"] and (t1 < t0).any():
             state["time_sorted"] = False
         if state["resid_sorted"]:
-            back = np.flatnonzero((dr == 0) & (dt < 0))
-            if back.size:
-                i = int(back[0]) + 1
-                raise self._error(
-                    f"unsorted times: resID {int(resid[i])} goes back in time at row {start + i} "
-                    f"({int(time[i - 1])} -> {int(time[i])} us)"
-                )
+            goes_back = t1 < t0
+            if goes_back.any():
+                back = np.flatnonzero(goes_back & (r1 == r0))
+                if back.size:
+                    i = int(back[0]) + 1
+                    raise self._error(
+                        f"unsorted times: resID {int(resid[i])} goes back in time at row {start + i} "
+                        f"({int(time[i - 1])} -> {int(time[i])} us)"
+                    )
         elif not state["time_sorted"]:
             raise self._error(
                 f"rows are sorted neither by resID then time nor by time (near row {start + 1})"
