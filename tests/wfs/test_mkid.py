@@ -316,11 +316,33 @@ def test_invalid_inputs_raise_clear_errors():
         MKIDArray(ZYJH, wl[::-1], (2, 2))
 
 
-def test_frame_is_fast_enough_to_call_in_the_loop_shapes_and_types():
+def test_frame_counts_are_poisson_about_the_expected_frame():
+    # the loop's frame-mode draw, paper-size detector (108 x 108, 4 bands); its cost is in
+    # benchmarks/mkid_frame.py. Counts must be integers, Poisson about expected_frame:
+    # sum over 300 frames of a cell ~ Poisson(300 m), so per band the total's z-score is
+    # N(0, 1) and the variance/mean ratio of each cell is 1 within its sampling error.
     wl = np.array([b.centre_m for b in ZYJH])
     det = MKIDArray(ZYJH, wl, (108, 108))
     rng = np.random.default_rng(0)
     intensity = rng.random((4, 108, 108)).astype(np.float32)
     intensity /= intensity.sum((1, 2), keepdims=True)
-    frame = det.frame(intensity, np.full(4, 3e6), 2e-3, rng)
-    assert frame.shape == (4, 108, 108) and frame.dtype.kind == "i" and frame.min() >= 0
+    rates, exposure = np.full(4, 3e6), 2e-3
+    mean = det.expected_frame(intensity, rates, exposure)
+    frames = np.array([det.frame(intensity, rates, exposure, rng) for _ in range(300)])
+    assert frames.dtype.kind == "i" and frames.shape == (300, 4, 108, 108) and frames.min() >= 0
+    total, expected = frames.sum((0, 2, 3)), 300 * mean.sum((1, 2))
+    z = (total - expected) / np.sqrt(expected)
+    assert np.all(np.abs(z) < 4), z  # 4 sigma: fails once in ~16,000 bands by chance
+    # pooled variance / mean per band, sum_c s_c^2 / sum_c m_c over the 11,664 cells: 1 for
+    # Poisson counts, with Var(s^2) = m / n + 2 m^2 / (n - 1) for n = 300 frames (Poisson
+    # moments: kappa_2 = kappa_4 = m)
+    n = frames.shape[0]
+    ratio = frames.var(0, ddof=1).sum((1, 2)) / mean.sum((1, 2))
+    sd = np.sqrt((mean / n + 2 * mean**2 / (n - 1)).sum((1, 2))) / mean.sum((1, 2))
+    assert np.all(np.abs(ratio - 1) < 4 * sd), (ratio, sd)
+    assert np.all(sd < 0.01)  # the test resolves a 4% departure from Poisson
+    # band leakage: each band's share of the counts is the response matrix's (low rates: the
+    # dead-time and pile-up corrections are below 1%)
+    share = total / total.sum()
+    model = (det.response_matrix @ (intensity.reshape(4, -1) * rates[:, None]).sum(1))
+    np.testing.assert_allclose(share, model / model.sum(), atol=0.01)
