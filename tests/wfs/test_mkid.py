@@ -346,3 +346,62 @@ def test_frame_counts_are_poisson_about_the_expected_frame():
     share = total / total.sum()
     model = (det.response_matrix @ (intensity.reshape(4, -1) * rates[:, None]).sum(1))
     np.testing.assert_allclose(share, model / model.sum(), atol=0.01)
+
+
+def test_photon_file_header_keys_for_the_pipeline():
+    # the keys mkidpipeline's Photontable needs (docs/mkid.md, "Header"), from the detector
+    wl = np.array([b.centre_m for b in ZYJH])
+    det = MKIDArray(ZYJH, wl, (2, 2), energy_resolution=19.0, resolution_wavelength=410e-9, dead_time=10e-6)
+    head = det.header()
+    assert head["dead_time"] == pytest.approx(10.0)  # [us]
+    assert head["min_wavelength"] == pytest.approx(ZYJH[0].start_m * 1e9)
+    assert head["max_wavelength"] == pytest.approx(ZYJH[-1].end_m * 1e9)
+    # alpha = 1: FWHM_E = E0 / R0 at every energy; E0 = hc / 410 nm = 3.0240 eV (CODATA h, c, e)
+    assert head["energy_resolution"] == pytest.approx(3.0240 / 19 / 2, rel=1e-4)
+    fano = MKIDArray(ZYJH, wl, (2, 2), energy_resolution=19.0, resolution_wavelength=410e-9,
+                     resolution_exponent=0.5).header()
+    # alpha = 1/2: FWHM_E = sqrt(E E0) / R0, smallest at the longest wavelength (H end)
+    e_min = 1239.842 / (ZYJH[-1].end_m * 1e9)
+    assert fano["energy_resolution"] == pytest.approx((e_min * 3.0240) ** 0.5 / 19 / 2, rel=1e-4)
+    ideal = IdealDetector(ZYJH, wl, (2, 2)).header()
+    assert ideal["dead_time"] == 0.0 and ideal["energy_resolution"] == 0.1  # pipeline's MEC step
+
+
+def test_unlit_pixels_shortcut_gives_the_full_computation():
+    # unlit pixels are computed once per (resolution group, dark rate) and copied; a tiny
+    # intensity on them (1e-300: numerically nothing) forces the block computation instead
+    wl = np.array([b.centre_m for b in ZYJH])
+    rng = np.random.default_rng(3)
+    shape = (12, 15)
+    dead, hot = np.zeros(shape, bool), np.zeros(shape, bool)
+    dead[0, :3] = True
+    hot[5, 5] = hot[11, 14] = hot[2, 7] = True
+    det = MKIDArray(ZYJH, wl, shape, dead_pixels=dead, hot_pixels=hot, hot_pixel_rate=3e4,
+                    resolution_scale=rng.uniform(0.7, 1.3, shape), n_resolution_groups=3)
+    intensity = rng.random((4,) + shape) * (rng.random(shape) < 0.5)  # half the pixels unlit
+    rates = np.full(4, 4e5)
+    with pytest.warns(CountRateWarning):  # hot pixels of 3e4 counts/s pass the 5000 cap: capped too
+        split = det.expected_frame(intensity, rates, 1e-2, out_of_band=True)
+    forced = det.expected_frame(np.where(intensity > 0, intensity, 1e-300), rates, 1e-2, out_of_band=True)
+    np.testing.assert_allclose(split, forced, rtol=1e-12, atol=1e-300)
+    assert split[:, hot & (intensity[0] == 0)].sum() > 0 and split[:, dead].sum() == 0
+
+
+def test_sparse_poisson_draw_of_unlit_cells_is_poisson():
+    # K ~ Poisson(sum m), cells ~ multinomial(m / sum m): each cell Poisson(m) independently.
+    # Checked per cell (mean, variance) and on the joint law (the two cells' covariance is 0)
+    from polypwfs.wfs.mkid import _sparse_poisson
+
+    rng = np.random.default_rng(11)
+    mean = np.array([[0.02, 0.3, 0.0], [1.5, 0.05, 0.2]])
+    n = 40000
+    draws = np.array([_sparse_poisson(mean, rng) for _ in range(n)])
+    m, v = draws.mean(0), draws.var(0)
+    # standard errors: sqrt(m / n) for the mean, sqrt((m + 2 m^2) / n) for the variance
+    assert np.all(np.abs(m - mean) <= 4 * np.sqrt(mean / n) + 1e-12)
+    assert np.all(np.abs(v - mean) <= 4 * np.sqrt((mean + 2 * mean**2) / n) + 1e-12)
+    assert draws[:, 0, 2].max() == 0  # a zero mean stays zero
+    cov = np.cov(draws[:, 1, 0], draws[:, 0, 1])[0, 1]
+    assert abs(cov) < 4 * np.sqrt(1.5 * 0.3 / n)  # independent cells
+    # P(0) = exp(-m) for the largest cell: 0.2231 (binomial standard error 0.0021)
+    assert (draws[:, 1, 0] == 0).mean() == pytest.approx(np.exp(-1.5), abs=0.01)

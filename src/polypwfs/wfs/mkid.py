@@ -62,6 +62,7 @@ H_C = 6.62607015e-34 * 299792458.0
 _FWHM_PER_SIGMA = 2.0 * math.sqrt(2.0 * math.log(2.0))
 _EV = 1.602176634e-19  # [J]
 _DARK_NODES = 256  # quadrature nodes of the dark-count energy distribution
+_BLOCK = 4096  # pixels per block of the frame-mode computation (cache-sized)
 _ENERGY_FLOOR = H_C / 100e-6  # measured energies below this (100 um) are clipped: out of band
 
 
@@ -419,15 +420,9 @@ class MKIDArray(_Detector):
             pixel_group = np.searchsorted(used, pixel_group)
             group_scale = np.array([flat[pixel_group == g].mean() for g in range(used.size)])
         self._group_pixels = [np.flatnonzero(pixel_group == g) for g in range(group_scale.size)]
+        self._pixel_group = pixel_group
         self.pixel_scale = group_scale[pixel_group]  # (n_pixels,) factor on R0 actually used
         self._groups = [self._group_tables(s) for s in group_scale]
-        # cache-sized blocks of pixels (a slice when one group holds every pixel)
-        block = 4096
-        if group_scale.size == 1:
-            self._blocks = [(self._groups[0], slice(i, i + block)) for i in range(0, self.n_pixels, block)]
-        else:
-            self._blocks = [(self._groups[g], idx[i : i + block])
-                            for g, idx in enumerate(self._group_pixels) for i in range(0, idx.size, block)]
         weights = np.array([idx.size for idx in self._group_pixels], float) / self.n_pixels
         self.response_matrix = self.qe * sum(w * g["single"] for w, g in zip(weights, self._groups))
         """ndarray, shape (n_band, n_wavelength): probability that a photon of ``lambda_j`` is
@@ -452,7 +447,7 @@ class MKIDArray(_Detector):
         pair_pp = E[:, None] + E[None, :]
         pair_pd = E[:, None] + u[None, :]
         uu = u[:, None] + u[None, :]
-        return {
+        tables = {
             "scale": np.float64(scale),
             "single": probs(E),  # (n_band, n_wavelength)
             "dark": probs(u).mean(-1),  # (n_band,)
@@ -460,6 +455,21 @@ class MKIDArray(_Detector):
             "pd": probs(pair_pd).mean(-1),  # (n_band, n_wavelength)
             "dd": probs(uu).mean((-1, -2)),  # (n_band,)
         }
+        # the same with the dark counts as one more source (n_src = n_wavelength + 1): single
+        # (n_band, n_src) and symmetric pair probabilities over s <= t (n_band, n_pairs)
+        nb, nl = self.n_band, self.n_wavelength
+        pair = np.empty((nb, nl + 1, nl + 1))
+        pair[:, :nl, :nl] = tables["pp"]
+        pair[:, :nl, nl] = pair[:, nl, :nl] = tables["pd"]
+        pair[:, nl, nl] = tables["dd"]
+        s_idx, t_idx = np.triu_indices(nl + 1)
+        tables["single_all"] = np.concatenate([tables["single"], tables["dark"][:, None]], axis=1)
+        tables["pair_index"] = (s_idx, t_idx)
+        tables["pair_sym"] = pair[:, s_idx, t_idx] * np.where(s_idx == t_idx, 1.0, 2.0)
+        # can three merged photons be measured inside a band? (if not, the pile-up tail is 0)
+        e_top = self.e_hi.max() + 8 * float(self._sigma(self.e_hi.max(), scale))
+        tables["tail"] = bool(3 * min(self.energies.min(), self.dark_energy_range[0]) <= e_top)
+        return tables
 
     # ------------------------------------------------------------------- rates
     def _detected_rates(self, phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -498,32 +508,89 @@ class MKIDArray(_Detector):
         self.n_saturated += 1
 
     def _mean_counts(self, intensity: np.ndarray, rates: np.ndarray, exposure: float) -> np.ndarray:
-        """Expected counts per band plus out-of-band, shape (n_band + 1, n_pixels).
+        """Expected counts per band plus out-of-band, shape (n_band + 1, n_pixels)."""
+        lit, lit_mean, unlit, unlit_mean = self._mean_counts_split(intensity, rates, exposure)
+        out = np.empty((self.n_band + 1, self.n_pixels))
+        for plane, on, off in zip(out, lit_mean, unlit_mean):
+            plane[lit] = on
+            plane[unlit] = off
+        return out
 
-        Computed in cache-sized blocks of pixels (every pixel is independent).
+    def _mean_counts_split(self, intensity: np.ndarray, rates: np.ndarray, exposure: float):
+        """Expected counts (n_band + 1 planes) of the lit and of the unlit pixels, separately.
+
+        Lit pixels (some intensity) are gathered once into a contiguous array and computed in
+        cache-sized blocks (every pixel is independent). An unlit pixel's counts depend only on
+        its dark rate and its resolution group, so they are computed once per distinct (group,
+        dark rate) and copied: a PWFS frame is largely dark between and around its pupils.
+
+        Returns
+        -------
+        lit : ndarray of bool, shape (n_pixels,)
+        lit_mean : ndarray, shape (n_band + 1, n_lit), in pixel order
+        unlit : ndarray of int, shape (n_unlit,) -- pixel indices
+        unlit_mean : ndarray, shape (n_band + 1, n_unlit)
         """
         flat = self._check_inputs(intensity, rates, exposure)
+        if not (flat >= 0).all():
+            raise ValueError("intensity: must be finite and >= 0")
+        lit = flat.any(axis=0)
         scale = (np.asarray(rates, float) * self.qe)[:, None]  # detected photons/s per unit intensity
-        out = np.empty((self.n_band + 1, self.n_pixels))
-        saturated = []
-        for g, sel in self._blocks:
-            rho = flat[:, sel] * scale
-            if not (rho >= 0).all():
-                raise ValueError("intensity: must be finite and >= 0")
+        saturated: list[tuple[float, float, int]] = []
+        single = len(self._groups) == 1
+        # lit pixels, gathered once (group by group when the resolution varies over the array)
+        lit_mean = np.empty((self.n_band + 1, int(lit.sum())))
+        if single:
+            parts = [(self._groups[0], lit, slice(None))]
+        else:
+            rank = np.cumsum(lit) - 1  # position of a lit pixel in lit_mean
+            parts = []
+            for g, idx in zip(self._groups, self._group_pixels):
+                on = np.zeros(self.n_pixels, bool)
+                on[idx[lit[idx]]] = True
+                parts.append((g, on, rank[on]))
+        for g, on, where in parts:
+            if not on.any():
+                continue
+            rho = flat.compress(on, axis=1) * scale  # (n_wavelength, n_on), contiguous
             if self._live is not None:
-                rho *= self._live[sel]
-            rho_d = self._dark[sel]
-            n_tot = rho.sum(0) + rho_d
-            m = dead_time_rate(n_tot, self.dead_time)
-            events = m * exposure
-            if self.max_count_rate is not None and m.max() > self.max_count_rate:
-                saturated.append((float(n_tot.max()), float(m.max()), int((m > self.max_count_rate).sum())))
-                events = np.minimum(events, self.max_count_rate * exposure)
-            frac = self._band_fractions(g, rho, rho_d, n_tot)
-            out[: self.n_band, sel] = frac * events
-            out[self.n_band, sel] = np.maximum(events - out[: self.n_band, sel].sum(0), 0.0)
+                rho *= self._live[on]
+            dark = self._dark[on]
+            res = lit_mean if single else np.empty((self.n_band + 1, rho.shape[1]))
+            for i in range(0, rho.shape[1], _BLOCK):
+                sl = slice(i, i + _BLOCK)
+                res[:, sl] = self._block_means(g, rho[:, sl], dark[sl], exposure, saturated)
+            if not single:
+                lit_mean[:, where] = res
+        # unlit pixels: one computation per distinct (group, dark rate)
+        unlit = np.flatnonzero(~lit)
+        unlit_mean = np.empty((self.n_band + 1, unlit.size))
+        group_of = self._pixel_group[unlit]
+        for k, g in enumerate(self._groups):
+            sel = np.flatnonzero(group_of == k) if not single else slice(None)
+            rates_d, which = np.unique(self._dark[unlit[sel]], return_inverse=True)
+            if rates_d.size:
+                rho0 = np.zeros((self.n_wavelength, rates_d.size))
+                unlit_mean[:, sel] = self._block_means(g, rho0, rates_d, exposure, saturated)[:, which.ravel()]
         if saturated:
             self._saturation(max(s[0] for s in saturated), max(s[1] for s in saturated), sum(s[2] for s in saturated))
+        return lit, lit_mean, unlit, unlit_mean
+
+    def _block_means(self, g: dict, rho: np.ndarray, rho_d: np.ndarray, exposure: float,
+                     saturated: list) -> np.ndarray:
+        """Expected counts (n_band + 1, n) of pixels with detected rates ``rho`` (n_wavelength, n)
+        and dark rates ``rho_d`` (n,): dead time, count-rate cap, band fractions."""
+        n_tot = rho.sum(0)
+        n_tot += rho_d
+        m = dead_time_rate(n_tot, self.dead_time)
+        events = m * exposure
+        if self.max_count_rate is not None and m.size and m.max() > self.max_count_rate:
+            saturated.append((float(n_tot.max()), float(m.max()), int((m > self.max_count_rate).sum())))
+            events = np.minimum(events, self.max_count_rate * exposure)
+        out = np.empty((self.n_band + 1, rho_d.size))
+        np.multiply(self._band_fractions(g, rho, rho_d, n_tot), events, out=out[: self.n_band])
+        np.subtract(events, out[: self.n_band].sum(0), out=out[self.n_band])
+        np.maximum(out[self.n_band], 0.0, out=out[self.n_band])
         return out
 
     def _band_fractions(self, g: dict, rho: np.ndarray, rho_d: np.ndarray, n_tot: np.ndarray) -> np.ndarray:
@@ -535,21 +602,24 @@ class MKIDArray(_Detector):
         w_d^2 P(b|U+U')``, where ``w`` are the fractions of the trigger rate per source (each
         wavelength, dark) and ``mu = n tau_p``.
         """
+        n, nl = n_tot.size, self.n_wavelength
         inv = np.divide(1.0, n_tot, out=np.zeros_like(n_tot), where=n_tot > 0)
+        w_all = np.empty((nl + 1, n))  # trigger-rate fractions per source: wavelengths, dark
+        np.multiply(rho, inv, out=w_all[:nl])
+        np.multiply(rho_d, inv, out=w_all[nl])
         mu = n_tot * self.pile_up_window
         clean = np.exp(-mu)
-        frac = (g["single"] @ rho + g["dark"][:, None] * rho_d) * (inv * clean)
+        frac = g["single_all"] @ w_all  # S_b
+        frac *= clean
         if self.pile_up_window > 0 and mu.size and mu.max() > 1e-12:
-            w, wd = rho * inv, rho_d * inv
-            nb, nl = self.n_band, self.n_wavelength
-            pairs = (g["pp"].reshape(nb * nl, nl) @ w).reshape(nb, nl, -1)
-            q = pairs[:, 0] * w[0]
-            for i in range(1, nl):
-                q += pairs[:, i] * w[i]
-            q += 2.0 * wd * (g["pd"] @ w) + wd**2 * g["dd"][:, None]
-            frac += q * (mu * clean)
-            if mu.max() > 1e-3:
-                frac += self._pile_up_tail(w, wd, mu, g["scale"])
+            # Q_b = sum_st P(b | E_s + E_t) w_s w_t over the source pairs s <= t (the pair
+            # probabilities are symmetric: off-diagonal terms doubled), one matrix product
+            s_idx, t_idx = g["pair_index"]
+            q = g["pair_sym"] @ (w_all[s_idx] * w_all[t_idx])
+            q *= mu * clean
+            frac += q
+            if g["tail"] and mu.max() > 1e-3:
+                frac += self._pile_up_tail(w_all[:nl], w_all[nl], mu, g["scale"])
         return frac
 
     def _pile_up_tail(self, w: np.ndarray, wd: np.ndarray, mu: np.ndarray, scale: float) -> np.ndarray:
@@ -664,8 +734,16 @@ class MKIDArray(_Detector):
         ``mean * (1 - pi_b (1 - (1 + n tau)^-2))`` for a fraction ``pi_b`` of the events in band
         ``b``, within 2.5% of Poisson at the MEC cap -- use :meth:`events` when that matters.
         """
-        mean = self.expected_frame(intensity, rates, exposure, out_of_band=out_of_band)
-        return rng.poisson(mean) if self.photon_noise else mean
+        if not self.photon_noise:
+            return self.expected_frame(intensity, rates, exposure, out_of_band=out_of_band)
+        lit, lit_mean, unlit, unlit_mean = self._mean_counts_split(intensity, rates, exposure)
+        n = self.n_band + 1 if out_of_band else self.n_band
+        counts = np.zeros((n, self.n_pixels), np.int64)
+        drawn = rng.poisson(lit_mean[:n])
+        for plane, values in zip(counts, drawn):
+            plane[lit] = values
+        counts[:, unlit] = _sparse_poisson(unlit_mean[:n], rng)
+        return counts.reshape((n,) + self.shape)
 
     # -------------------------------------------------------------------- event mode
     def events(
@@ -767,6 +845,25 @@ class MKIDArray(_Detector):
             "polypwfs_max_count_rate": -1.0 if self.max_count_rate is None else self.max_count_rate,
         })
         return head
+
+
+def _sparse_poisson(mean: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Independent Poisson counts about ``mean`` (any shape) when almost all of them are 0.
+
+    The total ``K ~ Poisson(sum mean)`` is drawn once and its ``K`` events are put into cells
+    with probabilities ``mean / sum mean``. This is the same distribution as one Poisson draw
+    per cell (independent Poisson variables, conditioned on their sum, are multinomial with
+    probabilities proportional to their means), at the cost of one draw: for the unlit pixels of
+    a frame (dark counts, ~1e-5 per pixel and frame) K is almost always 0.
+    """
+    out = np.zeros(mean.shape, np.int64)
+    total = float(mean.sum())
+    if total > 0:
+        k = int(rng.poisson(total))
+        if k:
+            cells = rng.choice(mean.size, size=k, p=(mean / total).ravel())
+            out += np.bincount(cells, minlength=mean.size).reshape(mean.shape)
+    return out
 
 
 def _triggers(key: np.ndarray, tau: float) -> np.ndarray:
