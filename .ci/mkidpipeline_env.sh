@@ -8,7 +8,8 @@ set -uo pipefail
 cd "$(dirname "$0")/.."
 py310=""
 for candidate in "${POLYPWFS_PYTHON310:-}" python3.10 /root/.pyenv/versions/3.10.13/bin/python3.10; do
-  if [ -n "$candidate" ] && command -v "$candidate" >/dev/null 2>&1; then
+  # the interpreter must run and be 3.10 (a pyenv shim can exist and still refuse to run)
+  if [ -n "$candidate" ] && "$candidate" -c 'import sys; assert sys.version_info[:2] == (3, 10)' >/dev/null 2>&1; then
     py310=$(command -v "$candidate"); break
   fi
 done
