@@ -143,3 +143,22 @@ def test_count_rate_warning_is_one_clean_line(app):
     assert result.exit_code == 0
     lines = result.output.strip().splitlines()
     assert lines == ["warning: pixel (3, 4) asks for 9000 counts/s, above the 5000 cap: use an ND filter"]
+
+
+def test_mkid_simulate_prints_the_count_rate_warning_as_one_line(app, config, monkeypatch):
+    # the warning comes from the detector during build (calibration) or the loop: stand in a
+    # build that warns as the detector does, twice, and stops the command there
+    import polypwfs.simulation.loop as loop
+
+    def warning_build(cfg):
+        for _ in range(2):
+            warnings.warn(CountRateWarning("MKID count rate up to 5.4e+03 counts/pixel/s exceeds the cap"),
+                          stacklevel=2)
+        raise typer.Exit(code=0)
+
+    monkeypatch.setattr(loop, "build", warning_build)
+    result = CliRunner().invoke(app, ["mkid", "simulate", str(config), "--seconds", "0.01",
+                                      "--out", str(config.with_name("p.h5"))])
+    assert result.exit_code == 0, result.output
+    assert result.output.strip().splitlines() == [
+        "warning: MKID count rate up to 5.4e+03 counts/pixel/s exceeds the cap"]

@@ -169,12 +169,7 @@ def simulate_command(
     The loop closes on frame-mode measurements; the file holds an event-mode realisation of the
     same detector-plane intensities (positions, arrival times in us, measured wavelengths).
     """
-    import numpy as np
-    from threadpoolctl import threadpool_limits
-
     from ..config import ConfigError, load_config
-    from ..simulation.loop import BLAS_THREADS, ClosedLoop, build
-    from ..wfs.photons import simulate_photon_file
 
     try:
         cfg = load_config(config)
@@ -196,6 +191,19 @@ def simulate_command(
         _fail(f"--seconds {seconds:g}: {n_frames:,} loop frames of {n_band} bands x {cfg.dm.n_modes} modes "
               f"need {_format_bytes(need)} of telemetry memory; this machine has {_format_bytes(have)} available")
     check_output(out)
+    with one_line_warnings():  # the count-rate warning, from calibration or the run: one line
+        band_names = _simulate(cfg, seconds, out, n_frames)
+    typer.echo(f"{out}: {seconds:g} s of closed loop at {fr:g} Hz, bands {', '.join(band_names)}")
+
+
+def _simulate(cfg, seconds: float, out: Path, n_frames: int) -> tuple[str, ...]:
+    """Build the system, run the loop and stream its photons to ``out``; the band names."""
+    import numpy as np
+    from threadpoolctl import threadpool_limits
+
+    from ..simulation.loop import BLAS_THREADS, ClosedLoop, build
+    from ..wfs.photons import simulate_photon_file
+
     system = build(cfg)
     loop = ClosedLoop(system, n_frames)
 
@@ -205,16 +213,16 @@ def simulate_command(
 
     rng = np.random.default_rng(system.seeds["detector"] + 1)
     try:
-        with threadpool_limits(limits=BLAS_THREADS, user_api="blas"), one_line_warnings():
+        with threadpool_limits(limits=BLAS_THREADS, user_api="blas"):
             simulate_photon_file(
-                out, intensity, system.sensor.rates, seconds, fr, system.sensor.detector, rng,
-                header={"config": cfg.to_yaml(), "seed": cfg.seed},
+                out, intensity, system.sensor.rates, seconds, cfg.control.frame_rate,
+                system.sensor.detector, rng, header={"config": cfg.to_yaml(), "seed": cfg.seed},
             )
     except PhotonFileError as exc:
         _fail(str(exc))
     except OSError as exc:
         _fail(f"--out {out}: cannot write ({exc.strerror or exc})")
-    typer.echo(f"{out}: {seconds:g} s of closed loop at {fr:g} Hz, bands {', '.join(system.band_names)}")
+    return tuple(system.band_names)
 
 
 def simulate_memory(n_frames: int, n_band: int, n_modes: int) -> int:

@@ -15,7 +15,10 @@ File layouts (see ``docs/mkid.md``):
   (float32); rows sorted by ``resID`` then ``time``; the header is the set of attributes of the
   table (``UNIXSTR``, ``UNIXEND``, ``EXPTIME``, ``wavecal``, ``flags``, ``dead_time`` ...); beam
   map ``/beammap/map`` (resID image indexed ``[x, y]``) and ``/beammap/flag`` (bit mask, bit
-  ``i`` = ``flags[i]``); blosc:lz4 compression.
+  ``i`` = ``flags[i]``); blosc:lz4 compression. Written with PyTables, as the pipeline writes
+  it (``flags`` a pickled tuple of names); read with h5py, so that nothing in an untrusted file
+  is unpickled except ``flags``, through :func:`unpickle_flag_names` (strings only), and blosc
+  chunks are decoded with ``blosc2`` (no HDF5 filter plugin).
 * **pre-2021** (``mkidpipeline.hdf.photontable.ObsFile``): ``/Photons/PhotonTable`` with
   ``ResID, Time, Wavelength, SpecWeight, NoiseWeight``; header row in ``/header/header``
   (``startTime``, ``expTime``, ``isWvlCalibrated`` ...); beam map ``/BeamMap/Map`` and
@@ -646,7 +649,7 @@ class PhotonTableReader:
             exposure = self.header.get("EXPTIME")
             calibrated = self.header.get("wavecal", True)
         else:
-            object.__setattr__(self.beammap, "flag_names", PIPELINE_FLAG_NAMES)
+            # pre-2021 flag bits follow an older, unnamed convention: any set bit excludes
             self.unix_start = float(self.header.get("startTime", 0) or 0)
             exposure = self.header.get("expTime")
             calibrated = self.header.get("isWvlCalibrated", True)
