@@ -70,6 +70,9 @@ def test_file_written_by_the_pipeline_is_read_photon_for_photon(pipeline_file):
     np.testing.assert_array_equal(ph.beammap.resid, truth["residmap"])
     assert ph.beammap.flag_names == PIPELINE_FLAG_NAMES
     assert ph.unix_start == truth["start"] and ph.exposure == 2
+    # the header as buildhdf wrote it: booleans (PyTables bitfields) read as booleans, '' as ''
+    assert ph.header["pixcal"] is False and ph.header["flatcal"] == "" and ph.header["dead_time"] == 10
+    assert ph.header["wavecal"] == "interop-test wavecal solution" and ph.header["E_BMAP"].endswith("mec.bmap")
     # the pipeline's beam-map codes 1 (noDacTone) and 5 (double) are bits 0 and 4 of the h5 map
     codes = truth["flagmap"]
     np.testing.assert_array_equal(ph.beammap.flags != 0, codes != 0)

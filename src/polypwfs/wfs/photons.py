@@ -668,7 +668,12 @@ class PhotonTableReader:
             )
 
     def _raw_attr(self, name: str) -> Any:
-        return self._table.attrs[name]  # h5py: the stored value as it is, never unpickled
+        import h5py
+
+        value = self._table.attrs[name]  # h5py: the stored value as it is, never unpickled
+        if isinstance(self._table.attrs.get_id(name).get_type(), h5py.h5t.TypeBitfieldID):
+            return bool(np.asarray(value).any())  # PyTables stores booleans as 8-bit bitfields
+        return value
 
     def _user_attrs(self) -> list[str]:
         return [k for k in self._table.attrs if k not in _PYTABLES_SYSTEM_ATTRS and not k.startswith("FIELD_")]
