@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from polypwfs.optics.fourier import available_fft_backends
 from polypwfs.wfs.pyramid import Pyramid, PyramidSignal, modulation_point_count
 
 
@@ -165,3 +166,28 @@ def test_bad_geometry_is_rejected():
         Pyramid(pupil, BANDS[::-1], n_pixels=50, modulation=3)
     with pytest.raises(ValueError, match="even"):
         Pyramid(pupil, BANDS, n_pixels=50, modulation=3, pupil_separation=3)
+
+
+@pytest.mark.parametrize("backend", [b for b in available_fft_backends() if b != "scipy"])
+def test_fft_backends_agree_with_scipy(backend):
+    """Every FFT library gives scipy.fft's frames to single-precision round-off (1e-5 relative)."""
+    pupil, _, _ = disc(64)
+    rng = np.random.default_rng(5)
+    opd = rng.standard_normal((2,) + pupil.shape) * 60e-9 * pupil
+    kwargs = dict(n_pixels=16, modulation=3.0, precision="single")
+    reference = Pyramid(pupil, BANDS, fft_backend="scipy", **kwargs).intensities(opd)
+    frames = Pyramid(pupil, BANDS, fft_backend=backend, **kwargs).intensities(opd)
+    assert np.abs(frames - reference).max() <= 1e-5 * reference.max()
+
+
+def test_row_groups_share_one_x_position(poly):
+    """Points j and n - j of a wavelength sit at the same x and share one row transform."""
+    pyr, _, _ = poly
+    groups = pyr._row_groups
+    sizes = groups[:, 1] - groups[:, 0]
+    # n points on a circle: n/2 - 1 pairs plus the two points on the x axis, per wavelength
+    assert len(groups) == sum(n // 2 + 1 for n in pyr.modulation_counts)
+    assert sizes.max() == 2 and sizes.sum() == pyr.n_propagations
+    x = np.cos(pyr.modulation_angles) * pyr.modulation_radii[np.repeat(np.arange(4), pyr.modulation_counts)]
+    for s, e in groups:
+        np.testing.assert_allclose(x[s:e], x[s], atol=1e-12)

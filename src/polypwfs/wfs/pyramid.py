@@ -40,11 +40,18 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.fft as sfft
 
-from ..optics.fourier import centred_coordinates
+from ..optics.fourier import centred_coordinates, planned_fft, resolve_fft_backend
 
-__all__ = ["Pyramid", "PyramidGeometry", "PyramidSignal", "modulation_point_count", "pyramid_phase"]
+__all__ = [
+    "Pyramid",
+    "PyramidGeometry",
+    "PyramidSignal",
+    "modulation_point_count",
+    "modulation_angles",
+    "pyramid_mask_factors",
+    "pyramid_phase",
+]
 
 MASK_MEMORY_BUDGET = 256 * 2**20
 """Bytes above which the pyramid keeps separable mask factors instead of full 2-D masks."""
@@ -69,6 +76,62 @@ def pyramid_phase(u: np.ndarray, c: float) -> np.ndarray:
     focal coordinate [lambda/D].
     """
     return 2 * np.pi * c * np.abs(u)
+
+
+def modulation_angles(counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Wavelength index and angle of every modulation point, on one flat axis.
+
+    ``counts[l]`` points at wavelength ``l``, at angles ``theta_j = 2 pi j / n`` taken in the
+    order ``j = 0, 1, n-1, 2, n-2, ..., n/2``: the two points of each pair ``(j, n - j)`` have the
+    same x position, so they are adjacent and share their row transforms (:class:`Pyramid`).
+
+    Returns
+    -------
+    lam_index : ndarray of int, shape (n_items,)
+    theta : ndarray, shape (n_items,) [rad]
+    """
+    lam_index = np.repeat(np.arange(len(counts)), counts)
+    theta = []
+    for n in counts:
+        j = np.arange(n)
+        order = np.lexsort((j, np.minimum(j, n - j)))
+        theta.append(2 * np.pi * j[order] / n)
+    return lam_index, np.concatenate(theta)
+
+
+def pyramid_mask_factors(
+    u: np.ndarray, whole_shift: np.ndarray, offset: np.ndarray, common_phase: np.ndarray,
+    weight: np.ndarray, stop: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Separable factors of the sampled, shifted pyramid masks of every modulation point.
+
+    ``m_k(u_y, u_x) = my_k(u_y) mx_k(u_x)`` with ``mx_k(u) = w_k S_k(u) exp(i [2 pi c_k |u + a_k,x|
+    + phi(u)])`` (:func:`pyramid_phase`; ``a_k`` the whole-sample part of the PSF position of
+    point ``k``, ``S_k`` the field stop, ``phi`` the phase that centres the focal grid, ``w_k``
+    the amplitude normalisation) and ``my_k`` the same along y without ``w_k``.
+
+    Parameters
+    ----------
+    u : ndarray, shape (M,)
+        Focal sample coordinates [lambda/D].
+    whole_shift : ndarray, shape (2, n_items)
+        (x, y) whole-sample shifts of the mask [lambda/D] (multiples of the focal pitch).
+    offset : ndarray, shape (n_items,)
+        Pupil-image offset ``c`` of each point's mask [pupil diameters].
+    common_phase : ndarray, shape (M,)
+        Phase added along both axes [rad].
+    weight : ndarray, shape (n_items,)
+        Amplitude of each point (normalisation and 1/sqrt(n_points)).
+    stop : ndarray, shape (n_items, M)
+        Field-stop transmission along each axis.
+
+    Returns
+    -------
+    mask_x, mask_y : ndarray, complex, shape (n_items, M) each
+    """
+    phase_x = pyramid_phase(u[None, :] + whole_shift[0][:, None], offset[:, None]) + common_phase
+    phase_y = pyramid_phase(u[None, :] + whole_shift[1][:, None], offset[:, None]) + common_phase
+    return np.exp(1j * phase_x) * (weight[:, None] * stop), np.exp(1j * phase_y) * stop
 
 
 @dataclass(frozen=True)
@@ -154,6 +217,10 @@ class Pyramid:
         Floating-point precision of the propagation.
     n_threads : int, optional
         Threads for the batched inverse transforms (default: all cores, at most 8).
+    fft_backend : str, optional
+        FFT library (:data:`polypwfs.optics.fourier.FFT_BACKENDS`): ``"pyfftw"``, ``"ducc0"``,
+        ``"mkl_fft"`` or ``"scipy"``; default (``None`` or ``"auto"``): the fastest installed
+        (pyFFTW, then scipy.fft; docs/pyramid.md). Results agree to single-precision round-off.
     """
 
     def __init__(
@@ -170,6 +237,7 @@ class Pyramid:
         field_stop: float | None = None,
         precision: str = "single",
         n_threads: int | None = None,
+        fft_backend: str | None = None,
     ) -> None:
         pupil = np.asarray(pupil, dtype=float)
         wavelengths = np.atleast_1d(np.asarray(wavelengths, dtype=float))
@@ -192,6 +260,7 @@ class Pyramid:
         if precision not in ("single", "double"):
             raise ValueError(f"precision: must be 'single' or 'double', got {precision!r}")
 
+        self.fft_backend = resolve_fft_backend(fft_backend)
         self.geometry = PyramidGeometry(n_res, n_pixels, samples_per_pixel, pupil_separation)
         self.pupil = pupil
         self.wavelengths = wavelengths
@@ -252,26 +321,32 @@ class Pyramid:
         # low-order response (by 15% for tip/tilt at the paper's sampling; docs/peers.md).
         c = g.image_offset
         half_sample = 0.5 / (g.n_pixels * g.samples_per_pixel)  # [D]
-        lam_index = np.repeat(np.arange(wavelengths.size), self.modulation_counts)
-        theta = np.concatenate([2 * np.pi * np.arange(n) / n for n in self.modulation_counts])
+        lam_index, theta = modulation_angles(self.modulation_counts)
         radius = self.modulation_radii[lam_index]
         shift = np.stack([radius * np.cos(theta), radius * np.sin(theta)]) / du  # (2, n_items) samples
+        # row groups: adjacent points of one wavelength at the same x share the row transforms
+        # (cos theta_j = cos theta_{n-j} to round-off: made exactly equal)
+        new_group = np.ones(lam_index.size, bool)
+        new_group[1:] = (lam_index[1:] != lam_index[:-1]) | (np.abs(np.diff(shift[0])) > 1e-9)
+        group = np.cumsum(new_group) - 1
+        starts = np.flatnonzero(new_group)
+        shift[0] = shift[0][starts][group]
+        self._row_groups = np.stack([starts, np.append(starts[1:], lam_index.size)], axis=1)  # (n_group, 2)
+        self._group_lam = lam_index
         whole = np.round(shift)
         frac = (shift - whole) * du  # (2, n_items) [lambda/D]
         self._tilt_x = np.exp(2j * np.pi * frac[0][:, None] * x[None, :]).astype(self._complex)  # (n_items, n_res)
         self._tilt_y = (np.exp(2j * np.pi * frac[1][:, None] * x[None, :]) * tilt_y[None, :]).astype(self._complex)
-        common = centring + 2 * np.pi * u * half_sample
-        phase_x = pyramid_phase(u[None, :] + (whole[0] * du)[:, None], c) + common
-        phase_y = pyramid_phase(u[None, :] + (whole[1] * du)[:, None], c) + common
         w = scale / np.sqrt(self.modulation_counts[lam_index])  # each point carries 1/n_k of the light
-        stop = inside[lam_index]
-        mask_x = np.exp(1j * phase_x) * (w[:, None] * stop)  # (n_items, M)
-        mask_y = np.exp(1j * phase_y) * stop  # (n_items, M)
+        mask_x, mask_y = pyramid_mask_factors(
+            u, whole * du, np.full(lam_index.size, c), centring + 2 * np.pi * u * half_sample, w, inside[lam_index]
+        )
         # The full 2-D masks save one pass over each block; above a memory budget the separable
         # factors are kept instead and multiplied in turn (identical results).
         n_items = lam_index.size
         if n_items * m * m * np.dtype(self._complex).itemsize <= MASK_MEMORY_BUDGET:
-            self._masks = (mask_y[:, :, None] * mask_x[:, None, :]).astype(self._complex)
+            # stored transposed, [point, u_x, u_y]: the column pass writes the focal plane so
+            self._masks = (mask_x[:, :, None] * mask_y[:, None, :]).astype(self._complex)
             self._mask_x = self._mask_y = None
         else:
             self._masks = None
@@ -279,17 +354,14 @@ class Pyramid:
             self._mask_y = mask_y.astype(self._complex)
         self.modulation_angles = theta
 
-        # --- work split: every thread gets an equal, contiguous share of the flat
-        # (batch, wavelength, modulation point) list, cut into blocks sized to stay in L2
+        # --- work split: every thread gets a contiguous share of the flat (batch, row group)
+        # list of about equal cost (one row pass per group, a column pass and an inverse per point)
         self._n_threads = max(1, min(8, os.cpu_count() or 1) if n_threads is None else n_threads)
-        # bytes per point: tilted pupil field, row transforms, column transforms, focal plane
-        per_point = (n_res * n_res + 2 * n_res * self._n_fft + self._n_fft * m + m * m) * np.dtype(self._complex).itemsize
-        self._block = max(1, (3 << 20) // per_point)
-        self._starts = np.concatenate([[0], np.cumsum(self.modulation_counts)])
         self._plans: dict[int, list] = {}
         self._pool = ThreadPoolExecutor(self._n_threads) if self._n_threads > 1 else None
         self._reference: np.ndarray | None = None
         self._workspaces: dict[int, dict] = {}
+        self._kernels: dict[tuple[int, int], _PointTransforms] = {}
 
     # ------------------------------------------------------------------ properties
     @property
@@ -356,8 +428,6 @@ class Pyramid:
                 "acc": np.empty((nt, n_batch, self.n_wavelengths, m, 2 * m), self._real),
                 "out": np.empty((n_batch, self.n_wavelengths) + self.detector_shape, self._real),
                 "phase": np.empty((nt, n_res, n_res), self._real),
-                "tilted": np.empty((nt, self._block, n_res, n_res), self._complex),
-                "buf": np.empty((nt, self._block, m, m), self._complex),
                 "tmp": np.empty((nt, m, 2 * m), self._real),
             }
             if len(self._workspaces) > 4:
@@ -387,29 +457,42 @@ class Pyramid:
     def _plan(self, n_batch: int) -> list[list[tuple[int, int, int, int, bool]]]:
         """Per-thread blocks ``(b, lam, start, stop, first)`` for ``n_batch`` OPDs.
 
+        A block is one row group (points ``start:stop`` of the flat modulation axis, one
+        wavelength, one x position); the threads get contiguous shares of about equal cost.
+
         ``first`` marks the first block a thread sees of a (batch, wavelength) pair: its
         |.|^2 is written, not added, so the accumulators need no zeroing.
         """
         plan = self._plans.get(n_batch)
         if plan is not None:
             return plan
-        k = self.n_propagations
-        total = n_batch * k
-        bounds = np.linspace(0, total, self._n_threads + 1).round().astype(int)
+        g, n_fft = self.geometry, self._n_fft
+        m = g.n_focal
+        row_cost = g.n_res * n_fft * np.log2(n_fft)  # FFT operation counts
+        point_cost = m * n_fft * np.log2(n_fft) + 2 * m * m * np.log2(m)
+        units = [(b, int(s), int(e)) for b in range(n_batch) for s, e in self._row_groups]
+        cost = np.array([row_cost + (e - s) * point_cost for _, s, e in units])
+        middle = np.cumsum(cost) - cost / 2
+        owner = np.minimum((middle / cost.sum() * self._n_threads).astype(int), self._n_threads - 1)
         plan = []
         for t in range(self._n_threads):
             blocks, seen = [], set()
-            pos, end = bounds[t], bounds[t + 1]
-            while pos < end:
-                b, point = divmod(pos, k)
-                lam = int(np.searchsorted(self._starts, point, side="right") - 1)
-                stop = min(point + self._block, self._starts[lam + 1], point + (end - pos))
-                blocks.append((b, lam, point, stop, (b, lam) not in seen))
+            for i in np.flatnonzero(owner == t):
+                b, s, e = units[i]
+                lam = int(self._group_lam[s])
+                blocks.append((b, lam, s, e, (b, lam) not in seen))
                 seen.add((b, lam))
-                pos += stop - point
             plan.append(blocks)
         self._plans[n_batch] = plan
         return plan
+
+    def _kernel(self, thread: int, k: int) -> "_PointTransforms":
+        """Buffers and planned transforms of one thread for blocks of ``k`` modulation points."""
+        kern = self._kernels.get((thread, k))
+        if kern is None:
+            kern = _PointTransforms(k, self.geometry.n_res, self._n_fft, self.geometry.n_focal, self._complex, self.fft_backend)
+            self._kernels[(thread, k)] = kern
+        return kern
 
     def _propagate(self, fields: np.ndarray) -> np.ndarray:
         """Sum over modulation points of |ifft2(E m_k)|^2, binned into detector pixels.
@@ -419,28 +502,29 @@ class Pyramid:
         n_batch = fields.shape[0]
         ws = self._workspace(n_batch)
         plan = self._plan(n_batch)
-        acc = ws["acc"]  # (n_threads, n_batch, n_wl, M, 2M); |.|^2 with re/im still interleaved
+        acc = ws["acc"]  # (n_threads, n_batch, n_wl, M_x, 2 M_y): |.|^2, transposed, re/im still interleaved
 
-        m, n_fft = self.geometry.n_focal, self._n_fft
+        m, n_res = self.geometry.n_focal, self.geometry.n_res
+        kernels = [{k: self._kernel(t, k) for k in {e - s for _, _, s, e, _ in plan[t]}} for t in range(self._n_threads)]
 
         def inverse(t: int, _items) -> None:
-            buf, tilted, mine = ws["buf"][t], ws["tilted"][t], acc[t]
-            tmp = ws["tmp"][t]
+            mine, tmp = acc[t], ws["tmp"][t]
             for b, lam, s, e, first in plan[t]:
-                k = e - s
-                x = buf[:k]
-                # forward: tilt by the fractional PSF shift, pruned zero-padded DFT
-                np.multiply(fields[b, lam][None], self._tilt_x[s:e, None, :], out=tilted[:k])
-                rows = sfft.fft(tilted[:k], n=n_fft, axis=2, workers=1)[:, :, :m]  # (k, n_res, M)
-                rows *= self._tilt_y[s:e, :, None]
-                x[...] = sfft.fft(rows, n=n_fft, axis=1, workers=1)[:, :m, :]  # (k, M, M)
+                kern = kernels[t][e - s]
+                # forward: tilt by the fractional PSF shift, pruned zero-padded DFT (rows, then
+                # the M focal columns); the zero padding of the inputs is never overwritten
+                np.multiply(fields[b, lam], self._tilt_x[s], out=kern.rows_in[0, :, :n_res])
+                kern.rows()  # shared by the points of the row group
+                np.multiply(kern.rows_out[:, :, :m], self._tilt_y[s:e, :, None], out=kern.cols_in[:, :n_res, :])
+                kern.cols()  # writes the focal plane transposed, [point, u_x, u_y]
                 # pyramid (shifted by whole samples), stop, normalisation; back to the detector
                 if self._masks is not None:
-                    x *= self._masks[s:e]
+                    np.multiply(kern.cols_out_t[:, :, :m], self._masks[s:e], out=kern.focal)
                 else:
-                    x *= self._mask_y[s:e, :, None]
-                    x *= self._mask_x[s:e, None, :]
-                v = sfft.ifft2(x, norm="forward", overwrite_x=True, workers=1).view(self._real)
+                    np.multiply(kern.cols_out_t[:, :, :m], self._mask_x[s:e, :, None], out=kern.focal)
+                    kern.focal *= self._mask_y[s:e, None, :]
+                kern.inverse()
+                v = kern.focal.view(self._real)
                 if first:
                     np.einsum("kij,kij->ij", v, v, out=mine[b, lam])
                 else:
@@ -470,16 +554,18 @@ class Pyramid:
                 total = acc[threads[0], b, lam]
                 for other in threads[1:]:
                     total = total + acc[other, b, lam]
-                # contiguous row pairs first, then the 2 sps floats of a pixel (strided slices
-                # are far faster than a reduction over a short trailing axis)
-                rows = total.reshape(ny, sps, 2 * m)
+                # the planes are transposed, [x, y]: contiguous row pairs first, then the 2 sps
+                # floats of a pixel (strided slices are far faster than a reduction over a
+                # short trailing axis), written back as [y, x]
+                rows = total.reshape(nx, sps, 2 * m)
                 summed = rows[:, 0].copy()
                 for j in range(1, sps):
                     summed += rows[:, j]
-                cols = summed.reshape(ny, nx, 2 * sps)
-                np.copyto(out[b, lam], cols[..., 0])
+                cols = summed.reshape(nx, ny, 2 * sps)
+                binned = cols[..., 0].copy()
                 for j in range(1, 2 * sps):
-                    out[b, lam] += cols[..., j]
+                    binned += cols[..., j]
+                np.copyto(out[b, lam], binned.T)
 
         self._map(reduce, len(pairs))
         return out.copy()
@@ -542,6 +628,7 @@ class Pyramid:
         state = self.__dict__.copy()
         state["_pool"] = None
         state["_workspaces"] = {}
+        state["_kernels"] = {}  # FFT plans are bound to this process's buffers
         state["_plans"] = {}
         return state
 
@@ -549,6 +636,33 @@ class Pyramid:
         self.__dict__.update(state)
         if self._n_threads > 1:
             self._pool = ThreadPoolExecutor(self._n_threads)
+
+
+class _PointTransforms:
+    """One thread's buffers and planned FFTs for a row group of ``k`` modulation points.
+
+    The tilted pupil field, zero-padded to ``n_fft`` along x (``rows_in``, (1, n_res, n_fft)),
+    and its row transforms (``rows_out``), shared by the ``k`` points; per point, the first
+    ``M`` columns times the point's y tilt, zero-padded to ``n_fft`` along y (``cols_in``,
+    (k, n_fft, M)), their column transforms written transposed (``cols_out_t``, (k, M, n_fft),
+    ``[point, u_x, u_y]``: a strided write costs the FFT little, strided lines cost it 1.7x;
+    sharing memory with ``rows_out``, consumed by then), and the masked focal plane (``focal``,
+    (k, M, M), transposed too), transformed back to the detector in place. The padding is written once: out-of-place transforms leave their
+    inputs unchanged.
+    """
+
+    def __init__(self, k: int, n_res: int, n_fft: int, m: int, dtype: type, backend: str) -> None:
+        self.rows_in = np.zeros((1, n_res, n_fft), dtype)
+        self.cols_in = np.zeros((k, n_fft, m), dtype)
+        scratch = np.zeros(n_fft * max(n_res, k * m), dtype)
+        self.rows_out = scratch[: n_res * n_fft].reshape(1, n_res, n_fft)
+        self.cols_out_t = scratch[: k * n_fft * m].reshape(k, m, n_fft)
+        self.focal = np.zeros((k, m, m), dtype)
+        self.rows = planned_fft(self.rows_in, self.rows_out, (2,), forward=True, backend=backend)
+        self.cols = planned_fft(self.cols_in, self.cols_out_t.transpose(0, 2, 1), (1,), forward=True, backend=backend)
+        self.inverse = planned_fft(self.focal, self.focal, (1, 2), forward=False, backend=backend)
+        self.rows_in[...] = 0  # planning may have written into the buffers
+        self.cols_in[...] = 0
 
 
 # ---------------------------------------------------------------------- signals
