@@ -234,3 +234,17 @@ def test_radial_psd_of_von_karman_screens_follows_the_model():
     expected = psd2.mean(axis=0)[annulus].sum() * df**2
     integral = np.sum((mean * 2 * np.pi * freq * df)[3:])
     assert integral == pytest.approx(expected, rel=0.03)
+
+
+@pytest.mark.parametrize("oversampling", [1, 2, 3])
+def test_long_exposure_full_field_by_fft_equals_the_mft(oversampling):
+    """Full field at an integer oversampling: the accumulator's zero-padded FFT gives the MFT's PSF
+    (the same samples, u_j = (j - L/2)/s lambda/D; only the phase of the centring differs)."""
+    n = 40
+    pupil = circular_pupil(n, 4.0)
+    opd = np.random.default_rng(7).standard_normal((3, n, n)) * 120e-9
+    acc = LongExposurePSF(pupil, [1.2e-6, 2.2e-6], 4.0, oversampling=oversampling)
+    assert acc._fft_bins is not None  # the FFT path is taken
+    acc.add(opd)
+    expected = psf(pupil, opd[:, None], np.array([1.2e-6, 2.2e-6]), oversampling=oversampling).mean(axis=0)
+    np.testing.assert_allclose(acc.mean(), expected, rtol=0, atol=1e-13)
