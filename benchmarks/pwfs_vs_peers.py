@@ -491,6 +491,8 @@ def measure_agreement(codes: Codes, setup: Setup, modes: np.ndarray) -> dict:
         "layout_oopao_modulated": layout_o_mod, "layout_oopao_modulated_score": score_o_mod,
         "oopao_matched": compare(setup, matched, theirs_o, layout_o),
         "oopao_default": compare(setup, default, theirs_o, layout_o),
+        "oopao_measurements": theirs_o,  # OOPAO's IM columns and linearity signals, for other checks
+        "linearity_opds": lin_opds,
     }
     if codes.hcipy_wide:
         layout_h, score_h = identify_layout(

@@ -43,9 +43,17 @@ def _has_hcipy() -> bool:
 
 
 @pytest.fixture(scope="module")
-def agreement():
-    codes = peers.build(SMALL, with_hcipy=_has_hcipy())
-    modes = peers.kl_maps(SMALL, codes.pupil).astype(np.float32)
+def codes():
+    return peers.build(SMALL, with_hcipy=_has_hcipy())
+
+
+@pytest.fixture(scope="module")
+def modes(codes):
+    return peers.kl_maps(SMALL, codes.pupil).astype(np.float32)
+
+
+@pytest.fixture(scope="module")
+def agreement(codes, modes):
     return peers.measure_agreement(codes, SMALL, modes)
 
 
@@ -91,3 +99,20 @@ def test_hcipy_agrees(agreement):
     corr = agreement["hcipy_matched"]["corr"]
     assert corr.min() >= 0.95, np.round(corr, 3)
     assert agreement["oopao_vs_hcipy_corr"].min() >= 0.95
+
+
+def test_the_checks_catch_a_wrong_modulation(codes, modes, agreement):
+    """The agreement checks can fail: a matched sensor whose modulation radius is 10% too large
+    (as a wrong radius convention or a broken modulation would give) misses OOPAO's tilt
+    sensitivity by more than the 5% that test_tiptilt_sensitivity_matches allows (the tilt
+    response of a modulated pyramid scales as ~1/r_mod)."""
+    lam = SMALL.wavelengths
+    wrong = [
+        peers.Pyramid(codes.pupil, lam[i : i + 1], n_pixels=SMALL.n_pixels, pupil_separation=SMALL.gap,
+                      modulation=1.1 * SMALL.modulation_radii[i] * SMALL.oopao_modulation_factor,
+                      samples_per_pixel=SMALL.samples_matched, precision="single")
+        for i in range(len(lam))
+    ]
+    mine = peers._ours_measurements(wrong, modes, agreement["linearity_opds"], SMALL.calibration_amplitude)
+    result = peers.compare(SMALL, mine, agreement["oopao_measurements"], agreement["layout_oopao"])
+    assert np.abs(result["norm_ratio"][:, :2] - 1.0).max() > 0.05
