@@ -40,6 +40,7 @@ __all__ = [
     "LongExposurePSF",
     "residual_psd_2d",
     "residual_psd",
+    "radial_average",
     "psf_from_psd",
     "psf_from_otf",
     "pupil_otf",
@@ -291,7 +292,27 @@ def residual_psd(
     psd : ndarray, shape (..., L // 2 + 1)
         Radial PSD [m^2 m^2].
     """
-    freq, psd2 = residual_psd_2d(opd, pupil, pixel_scale, padding)
+    return radial_average(*residual_psd_2d(opd, pupil, pixel_scale, padding))
+
+
+def radial_average(frequencies: np.ndarray, psd2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Azimuthal mean of a 2-D PSD in rings of width ``df`` centred on ``k df`` (see :func:`residual_psd`).
+
+    Linear in ``psd2``: the radial average of a mean of periodograms is the mean of their radial
+    averages, so a long exposure can accumulate 2-D periodograms and average once.
+
+    Parameters
+    ----------
+    frequencies : ndarray, shape (L,)
+        Frequency axis of :func:`residual_psd_2d` [cycles/m].
+    psd2 : ndarray, shape (..., L, L)
+
+    Returns
+    -------
+    frequencies : ndarray, shape (L // 2 + 1,)
+    psd : ndarray, shape (..., L // 2 + 1)
+    """
+    freq = frequencies
     size = freq.size
     df = freq[1] - freq[0]
     ring = np.rint(np.hypot(freq[:, None], freq[None, :]) / df).astype(np.int64).ravel()  # (L^2,)

@@ -22,7 +22,7 @@ from ..config import SystemConfig
 from ..control.integrator import ModalIntegrator
 from ..optics.dm import DeformableMirror
 from ..optics.modes import ModalBasis, kl_basis
-from ..optics.psf import LongExposurePSF, residual_psd
+from ..optics.psf import LongExposurePSF, radial_average, residual_psd_2d
 from ..optics.pupil import pupil_from_config
 from ..reconstruction.calibration import InteractionMatrix, push_pull, reconstructors
 from ..reconstruction.polychromatic import combine, equal_weights
@@ -278,8 +278,9 @@ class ClosedLoop:
         self.recorder.record(c_band, c_poly, self.command, rms, strehl, photons)
         if t >= self.settle and (t - self.settle) % cfg.run.psf_every == 0:
             self.psf.add(self.residual)
-            self._psd_freq, p = residual_psd(self.residual, system.pupil, cfg.telescope.pixel_scale)
-            self._psd_sum = p if self._psd_sum is None else self._psd_sum + p
+            # 2-D periodograms summed, radially averaged once in result() (the average is linear)
+            self._psd_freq, p = residual_psd_2d(self.residual, system.pupil, cfg.telescope.pixel_scale)
+            self._psd_sum = p if self._psd_sum is None else np.add(self._psd_sum, p, out=self._psd_sum)
             self._psd_count += 1
         self.command = system.integrator.step(c_poly).copy()
         self.t += 1
@@ -305,13 +306,16 @@ class ClosedLoop:
             **{k: float(v) for k, v in system.timings.items()},
         }
         telemetry = rec.to_dataset(attrs={"config": cfg.to_yaml(), "seed": int(cfg.seed), "name": cfg.name})
+        psd_frequency = psd = None
+        if self._psd_sum is not None:
+            psd_frequency, psd = radial_average(self._psd_freq, self._psd_sum / self._psd_count)
         return LoopResult(
             telemetry=telemetry,
             summary=summary,
             psf=self.psf.mean(),
             psf_sampling=1.0 / cfg.run.psf_oversampling,
-            psd_frequency=self._psd_freq,
-            psd=self._psd_sum / max(self._psd_count, 1) if self._psd_sum is not None else None,
+            psd_frequency=psd_frequency,
+            psd=psd,
             frames=np.array(system.sensor.last_frames),
         )
 
