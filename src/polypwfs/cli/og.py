@@ -71,14 +71,30 @@ def og_lut_command(
             raise ValueError(f"--out: expected a .nc file (got {str(out)!r})")
     except ValueError as exc:
         _fail(exc)
+    from .progress import console, make_progress
+
     t0 = time.perf_counter()
-    try:
-        if cache is not None:
-            lut = load_or_build_lut(cfg, grid, cache, correction=correction)
-        else:
-            lut = build_lut(cfg, grid, correction=correction)
-    except ValueError as exc:  # a configuration the model cannot sample
-        _fail(exc)
+    console.print(
+        f"og-lut: {len(grid)} r0 x {cfg.pyramid.colour_case and 'colour case ' + str(cfg.pyramid.colour_case) or ', '.join(cfg.pyramid.bands)}"
+        f" x {cfg.dm.n_modes} modes at {cfg.telescope.resolution} px; keck2-paper (26 r0 x 6 bands x 500 modes) "
+        "takes about 55 s on 2 cores",
+        highlight=False,
+    )
+    stages = {"model": "optical gains", "gains": "table"}
+    with make_progress() as progress:
+        task = progress.add_task("og-lut: KL basis and pyramid model", total=len(stages))
+
+        def on_stage(stage: str, done: int, total: int) -> None:
+            progress.update(task, advance=1, description=f"og-lut: {stages.get(stage, stage)}")
+
+        try:
+            if cache is not None:
+                lut = load_or_build_lut(cfg, grid, cache, correction=correction, progress=on_stage)
+            else:
+                lut = build_lut(cfg, grid, correction=correction, progress=on_stage)
+        except ValueError as exc:  # a configuration the model cannot sample
+            _fail(exc)
+        progress.update(task, completed=len(stages), description="og-lut")
     try:
         save_dataset(lut, out)
         if fits_path is not None:

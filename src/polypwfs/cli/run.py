@@ -6,23 +6,10 @@ from contextlib import nullcontext
 
 from pathlib import Path
 import typer
-from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+from rich.progress import Progress
 
 from ..config import ConfigError, load_config, load_preset
-
-console = Console(stderr=True)
-
-
-def _progress() -> Progress:
-    return Progress(
-        TextColumn("[bold]{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeRemainingColumn(),
-        console=console,
-        transient=False,
-    )
+from .progress import console, make_progress
 
 
 def run_with_progress(config, *, label: str = "", progress: Progress | None = None, **kwargs):
@@ -30,7 +17,7 @@ def run_with_progress(config, *, label: str = "", progress: Progress | None = No
     from ..simulation.loop import build, run
 
     own = progress is None
-    progress = progress or _progress()
+    progress = progress or make_progress()
     tasks: dict[str, int] = {}
 
     def on_build(stage: str, done: int, total: int) -> None:
@@ -70,6 +57,11 @@ def register(app: typer.Typer) -> None:
             cfg = load_config(config)
         except ConfigError as exc:
             fail(str(exc))
+        console.print(
+            f"{cfg.name}: building the system, then {cfg.n_frames} frames at {cfg.control.frame_rate:g} Hz; "
+            "the bars show the time left",
+            highlight=False,
+        )
         system, result = run_with_progress(cfg)
         write_run(out, system, result, report=report)
         console.print(f"K-band Strehl {result.summary['strehl_k']:.3f}; wrote {out}/telemetry.nc, summary.json")
@@ -79,14 +71,20 @@ def register(app: typer.Typer) -> None:
         out: Path = typer.Option(Path("demo-out"), "--out", help="output folder"),
         preset: str = typer.Option("demo", help="preset to run"),
     ) -> None:
-        """Small polychromatic closed loop with optical-gain tracking; writes report.html."""
-        from ..simulation.demo import run_demo
+        """Small polychromatic closed loop with optical-gain tracking, through the MKID detector with
+        photon noise; writes report.html, summary.json and two telemetry files (about 30 s on 2 cores)."""
+        from ..simulation.demo import DEMO_SECONDS, run_demo
 
         try:
             cfg = load_preset(preset)
         except ConfigError as exc:
             fail(str(exc))
-        path = run_demo(cfg, out, progress=_progress())
+        console.print(
+            f"{cfg.name}: build, look-up table, then two closed loops of {cfg.n_frames} frames "
+            f"(tracking only, tracking + compensation); about {DEMO_SECONDS} s on 2 cores for the demo preset",
+            highlight=False,
+        )
+        path = run_demo(cfg, out, progress=make_progress())
         console.print(f"wrote {path}")
 
 
@@ -111,7 +109,7 @@ def _study(app: typer.Typer) -> None:
             study = get_study(name)
         except ValueError as exc:
             fail(str(exc))
-        with _progress() as progress:
+        with make_progress() as progress:
             task = progress.add_task(name, total=None)
             results = study(out, size=size, progress=lambda k, d, n: progress.update(task, completed=d, total=n, description=f"{name}: {k}"))
         from ..io import write_json

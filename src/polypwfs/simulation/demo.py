@@ -23,7 +23,7 @@ from ..optical_gain.tracking import lut_ratios
 from .loop import build, run
 from .outputs import loop_report
 
-__all__ = ["run_demo", "tracked_runs"]
+__all__ = ["run_demo", "tracked_runs", "TELEMETRY_FILES", "OUTPUT_FILES"]
 
 
 def _r0_grid(cfg: SystemConfig) -> np.ndarray:
@@ -64,17 +64,48 @@ def tracked_runs(cfg: SystemConfig, out: Path, progress=None) -> tuple:
     return system, lut, runs
 
 
+DEMO_SECONDS = 30
+"""Wall time of ``polypwfs demo`` with the demo preset on the 2-core development machine
+(measured 24-39 s under load, CHANGELOG), printed before it starts."""
+
+TELEMETRY_FILES = {
+    "no compensation": "telemetry_no_compensation.nc",
+    "OG compensation": "telemetry_OG_compensation.nc",
+}
+"""The demo's two runs and their telemetry files (the ``telemetry.nc`` layout of ``polypwfs run``)."""
+
+OUTPUT_FILES = {
+    "report.html": "the report: what was simulated, the configuration, the summary table and the figures",
+    "summary.json": "per-run summary (Strehl, residual rms, tracked r0, timings), keyed by run label",
+    **{name: f"telemetry of the run '{label}'" for label, name in TELEMETRY_FILES.items()},
+    "*.png": "the report's figures (strehl, residual_rms, psf_*, psd, frames, og_ratios, r0_track)",
+    "cache/og-lut-KEY.nc": "the optical-gain look-up table, reused by later runs of the same system",
+}
+"""Every file :func:`run_demo` writes (README, docs/simulation.md)."""
+
+_NOTES = (
+    "Two runs on identical turbulence and photon noise. 'no compensation': the optical-gain tracker "
+    "runs (LSQ ratios of the per-band reconstructions, r0 fitted on the OG look-up table) but nothing "
+    "is applied. 'OG compensation': the tracked optical gains are compensated (1/g per band and mode) "
+    "and the bands weighted by their noise before the polychromatic combination."
+)
+
+
 def run_demo(cfg: SystemConfig, out: str | Path, progress=None) -> Path:
-    """Run the demo and write ``report.html``, ``summary.json`` and the telemetry into ``out``."""
+    """Run the demo and write the files of :data:`OUTPUT_FILES` into ``out``; returns report.html."""
+    from ..io import save_dataset
+
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     ctx = progress if progress is not None else nullcontext()
     with ctx:
         system, lut, runs = tracked_runs(cfg, out, progress)
     results = {k: v[0] for k, v in runs.items()}
-    rep = loop_report(f"polypwfs demo: {cfg.name}", system, results)
+    files = {label: TELEMETRY_FILES[label] for label in results}
+    rep = loop_report(f"polypwfs demo: {cfg.name}", system, results, files, notes=_NOTES)
 
-    record = runs["OG compensation"][1]
+    label = "OG compensation"
+    record = runs[label][1]
     g = lut["optical_gain"].values  # (r0, band, mode)
     r0 = lut["r0"].values
     true_idx = int(np.argmin(np.abs(np.log(r0 / cfg.atmosphere.r0))))
@@ -82,18 +113,21 @@ def run_demo(cfg: SystemConfig, out: str | Path, progress=None) -> Path:
     if record.ratios is not None:
         rep.add_figure(
             "og_ratios",
-            f"Optical-gain ratios to {system.band_names[-1]} per radial order: measured by the tracker "
-            f"(last window) vs the LUT at the true r0 = {cfg.atmosphere.r0 * 100:.0f} cm",
+            f"Run '{label}': optical-gain ratios to {system.band_names[-1]} per radial order, measured by the "
+            f"tracker over its last window (solid) vs the look-up table at the true r0 = "
+            f"{r0[true_idx] * 100:.1f} cm (dashed; the grid point nearest {cfg.atmosphere.r0 * 100:g} cm).",
             plots.plot_og_ratios(record.ratios, expected, system.band_names),
+            f"c_band of {files[label]} (the tracker's window) and the look-up table in cache/",
         )
     if record.r0:
-        rep.add_figure("r0_track", "r0 fitted on the OG look-up table vs time", plots.plot_r0_track(np.array(record.time), np.array(record.r0), cfg.atmosphere.r0))
+        rep.add_figure(
+            "r0_track",
+            f"Run '{label}': r0 fitted on the optical-gain look-up table at each tracker update vs time.",
+            plots.plot_r0_track(np.array(record.time), np.array(record.r0), cfg.atmosphere.r0),
+            f"c_band of {files[label]}, one fit per update period",
+        )
     summary = {label: r.summary for label, r in results.items()}
     write_json(out / "summary.json", summary)
     for label, r in results.items():
-        from ..io import save_dataset
-
-        safe = label.replace(" ", "_").replace("+", "")
-        save_dataset(r.telemetry, out / f"telemetry_{safe}.nc")
+        save_dataset(r.telemetry, out / files[label])
     return rep.write(out)
-

@@ -18,8 +18,10 @@ photons             (time, band)            detected counts per band in the fram
 noise_variance      (band, mode)            noise variance of c_band [m^2] (optional)
 ==================  ======================  ==================================================
 
-Coordinates: ``time`` [s], ``band`` (names), ``wavelength`` (band) [m], ``mode``,
-``radial_order`` (mode). Attributes: ``config`` (YAML of the run), ``seed``, ``frame_rate``.
+Coordinates (each with ``units`` and ``long_name``): ``time`` [s], ``band`` (names),
+``wavelength`` (band) [m], ``mode`` (index), ``radial_order`` (mode). Global attributes:
+``config`` (YAML of the run), ``seed``, ``name``, ``frame_rate`` [Hz] with ``frame_rate_units``
+and ``frame_rate_long_name``.
 """
 
 from __future__ import annotations
@@ -35,6 +37,10 @@ from ..io import save_dataset
 __all__ = ["TelemetryRecorder", "load_telemetry", "TelemetryError", "REQUIRED_VARIABLES"]
 
 REQUIRED_VARIABLES = ("c_band",)
+
+FRAME_RATE_ATTRS = {"frame_rate_units": "Hz", "frame_rate_long_name": "loop frame rate (1 / exposure time)"}
+"""Units and long name of the global ``frame_rate`` attribute (a global attribute has no
+attributes of its own, so they sit next to it, as ``NAME_units`` and ``NAME_long_name``)."""
 
 
 class TelemetryError(ValueError):
@@ -99,22 +105,22 @@ class TelemetryRecorder:
         n = self.n
         time = np.arange(n) / self.frame_rate
         coords = {
-            "time": ("time", time, {"units": "s"}),
-            "band": ("band", list(self.band_names)),
-            "wavelength": ("band", self.band_wavelengths, {"units": "m"}),
-            "mode": ("mode", np.arange(self.radial_order.size)),
-            "radial_order": ("mode", self.radial_order),
+            "time": ("time", time, {"units": "s", "long_name": "time since the loop start"}),
+            "band": ("band", list(self.band_names), {"long_name": "colour band of the MKID detector", "units": "1"}),
+            "wavelength": ("band", self.band_wavelengths, {"units": "m", "long_name": "band centre wavelength"}),
+            "mode": ("mode", np.arange(self.radial_order.size), {"units": "1", "long_name": "KL mode index, in order of decreasing turbulent variance"}),
+            "radial_order": ("mode", self.radial_order, {"units": "1", "long_name": "radial order of the KL mode (the paper's mapping, docs/dm-and-modes.md)"}),
         }
         data = {
             "c_band": (("time", "band", "mode"), self.c_band[:n], {"units": "m", "long_name": "per-band modal coefficients"}),
             "c_poly": (("time", "mode"), self.c_poly[:n], {"units": "m", "long_name": "polychromatic modal coefficients"}),
             "commands": (("time", "mode"), self.commands[:n], {"units": "m", "long_name": "DM modal commands"}),
-            "residual_rms_nm": (("time",), self.residual_rms_nm[:n], {"units": "nm"}),
+            "residual_rms_nm": (("time",), self.residual_rms_nm[:n], {"units": "nm", "long_name": "residual OPD rms over the pupil"}),
             "strehl_k": (("time",), self.strehl_k[:n], {"units": "1", "long_name": "Marechal Strehl at the metric wavelength"}),
         }
         if np.isfinite(self.photons[:n]).any():
-            data["photons"] = (("time", "band"), self.photons[:n], {"units": "counts"})
-        ds = xr.Dataset(data, coords=coords, attrs={"frame_rate": self.frame_rate, **(attrs or {})})
+            data["photons"] = (("time", "band"), self.photons[:n], {"units": "counts", "long_name": "detected photon counts per band in the frame"})
+        ds = xr.Dataset(data, coords=coords, attrs={**FRAME_RATE_ATTRS, "frame_rate": self.frame_rate, **(attrs or {})})
         for name, value in (extra or {}).items():
             ds[name] = value
         return ds

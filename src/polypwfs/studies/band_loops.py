@@ -27,8 +27,8 @@ def band_loops(out: str | Path, *, size: str = "full", progress=None) -> dict:
     base = load_preset("keck2-paper" if size == "full" else "demo").updated(
         **{"optical_gain.tracking": False, "optical_gain.compensation": False}
     )
-    if size != "full":
-        base = base.updated(**{"run.duration": "0.3 s", "run.settle_time": "0.1 s"})
+    if size != "full":  # the demo system, noise-free as the paper's simulations
+        base = base.updated(**{"source.magnitude": None, "detector.kind": "ideal", "run.duration": "0.3 s", "run.settle_time": "0.1 s"})
     systems: dict[str, object] = {}
 
     def compute(key: str) -> dict:

@@ -39,8 +39,8 @@ def og_tracking(out: str | Path, *, size: str = "full", progress=None) -> dict:
             "optical_gain.update_period": "0.1 s",
         }
     )
-    if size != "full":
-        base = base.updated(**{"run.duration": "0.6 s", "run.settle_time": "0.1 s"})
+    if size != "full":  # the demo system, noise-free as the paper's simulations
+        base = base.updated(**{"source.magnitude": None, "detector.kind": "ideal", "run.duration": "0.6 s", "run.settle_time": "0.1 s"})
     cache = out / "lut-cache"
     state: dict[str, object] = {}
 
