@@ -10,6 +10,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import xarray as xr  # noqa: E402
+from matplotlib.ticker import MaxNLocator  # noqa: E402
 
 __all__ = [
     "plot_strehl",
@@ -107,6 +108,9 @@ def plot_frames(frames: np.ndarray, band_names: Sequence[str], unit: str = "phot
         ax.set_ylabel("detector pixel y", fontsize=8)
         ax.tick_params(labelsize=7)
         bar = fig.colorbar(im, ax=ax, shrink=0.8)
+        if np.array_equal(frame, np.round(frame)):  # photon counts: integer ticks
+            bar.locator = MaxNLocator(integer=True)
+            bar.update_ticks()
         bar.set_label(f"{unit} per pixel", fontsize=8)
         bar.ax.tick_params(labelsize=7)
     return fig

@@ -88,16 +88,24 @@ def population():
     return static, temporal, corr
 
 
+def _within_three_standard_errors(samples: np.ndarray, theory: np.ndarray) -> np.ndarray:
+    """Ratio of the sample mean to theory, asserted within 3 standard errors of 1 (the errors
+    measured from the realisations themselves); returns the ratio."""
+    ratio = samples.mean(axis=0) / theory
+    se = samples.std(axis=0, ddof=1) / np.sqrt(samples.shape[0]) / theory
+    assert np.all(np.abs(ratio - 1.0) < 3 * se), (ratio, se)
+    return ratio
+
+
 def test_static_structure_function(population):
-    """D(r) at t = 0 over 0.1-2 m: the isotropic average of x and y within 10% of von Karman
-    (measured 1.000-1.007, s.e. 0.025 at 2 m), each axis within 15% (s.e. 0.03 at 2 m)."""
+    """D(r) at t = 0 over 0.1-2 m against von Karman, within 3 standard errors of the 800
+    realisations at every lag: the isotropic average of x and y (measured 1.000-1.007, s.e.
+    0.008 at 0.1 m to 0.025 at 2 m, so 2.4% to 7.5% at 3 s.e.) and each axis."""
     static, _, _ = population
     theory = von_karman_structure_function(LAGS * PIXEL, R0, L0)
-    ratio = static.mean(axis=0) / theory  # (2, n_lag)
-    np.testing.assert_allclose(ratio.mean(axis=0), 1.0, atol=0.10)
-    np.testing.assert_allclose(ratio, 1.0, atol=0.15)
-    # the well-sampled small lags much tighter (s.e. 0.008 at 0.1 m)
-    np.testing.assert_allclose(ratio[:, :2], 1.0, atol=0.03)
+    _within_three_standard_errors(static.mean(axis=1), theory)
+    _within_three_standard_errors(static[:, 0], theory)
+    _within_three_standard_errors(static[:, 1], theory)
 
 
 def test_fourier_screen_structure_function():
@@ -116,8 +124,8 @@ def test_fourier_screen_structure_function():
 def test_temporal_structure_function_is_spatial_one(population):
     """Frozen flow: <(phi(x, t) - phi(x, 0))^2> = D(v t), including sub-pixel positions."""
     _, temporal, _ = population
-    ratio = temporal.mean(axis=0) / von_karman_structure_function(TEMPORAL_SHIFTS_M, R0, L0)
-    np.testing.assert_allclose(ratio, 1.0, atol=0.10)  # measured 1.00-1.01, s.e. 0.009-0.022
+    # within 3 standard errors at every shift (measured 1.00-1.01, s.e. 0.009-0.022)
+    _within_three_standard_errors(temporal, von_karman_structure_function(TEMPORAL_SHIFTS_M, R0, L0))
 
 
 def test_no_wraparound(population):

@@ -8,11 +8,16 @@ import xarray as xr
 from typer.testing import CliRunner
 
 from polypwfs.cli import _register_all, app
+from polypwfs.config import load_config
+from polypwfs.optical_gain.lut import build_lut
+from polypwfs.optical_gain.tracking import lut_ratios
+from polypwfs.simulation.budget import expected_residual
+from polypwfs.simulation.loop import build
 
 _register_all()
 runner = CliRunner()
 
-SMALL = """
+BASE = """
 preset: demo
 telescope: {diameter: 4 m, resolution: 40}
 pyramid: {n_pixels: 10, bands: [J, H]}
@@ -20,6 +25,8 @@ dm: {n_actuators: 11, n_modes: 30}
 run: {duration: 0.1 s, settle_time: 0.02 s}
 optical_gain: {tracking: false, compensation: false}
 """
+# noise-free (the demo preset has photon noise through the MKID): the error budget holds
+SMALL = BASE + "source: {magnitude: null}\ndetector: {kind: ideal}\n"
 
 
 @pytest.fixture(scope="module")
@@ -37,7 +44,15 @@ def test_run_writes_telemetry_summary_and_report(small_run):
     summary = json.loads((out / "summary.json").read_text())
     ds = xr.load_dataset(out / "telemetry.nc", engine="h5netcdf")
     assert summary["frames"] == ds.sizes["time"] == 50
-    assert 0 < summary["strehl_k"] <= 1
+    # the fitting + servo-lag budget of the same system (docs/simulation.md; fit 230 nm, servo
+    # 67 nm, total 240 nm, SR_K 0.626). 40 settled frames sample only 0.9 m of frozen flow, so
+    # the residual of one run scatters about the budget: seeds 7, 8, 9 measured -0.7%, +6.6%,
+    # +18% (238, 255, 284 nm). Allowed: 0.8 to 1.2 x the budget's rms, and the Strehl that goes
+    # with it; an open or diverging loop (> 1000 nm) or a loop without a servo lag fails.
+    budget = expected_residual(build(load_config(small_run / "small.yaml")))
+    assert 0.8 * budget["total_nm"] < summary["residual_rms_nm"] < 1.2 * budget["total_nm"]
+    k2 = (2 * np.pi / 2.2e-6) ** 2 * (budget["total_nm"] * 1e-9) ** 2  # Marechal exponent at K
+    assert np.exp(-(1.2**2) * k2) < summary["strehl_k"] < np.exp(-(0.8**2) * k2)
     assert list(ds["band"].values) == ["J", "H"]
     assert (out / "report.html").exists()
 
@@ -49,7 +64,14 @@ def test_track_on_recorded_telemetry(small_run, tmp_path):
     data = json.loads(result.output)
     assert data["method"] == "lsq" and data["frames_used"] == 50 and data["frames_skipped"] == 0
     assert data["ratios"]["H"][0] == pytest.approx(1.0)
-    assert 0.3 < data["ratios"]["J"][2] < 1.2
+    # J/H at radial order 2 against the optical-gain look-up table of the same system at the true
+    # r0 = 8 cm (convolutional model, fitting-error PSF): LUT 1.075; the 50-frame LSQ estimate
+    # measured 0.953, 0.986, 0.944 for seeds 7, 8, 9 (the LUT leaves out the servo-lag residual
+    # and this 10 px pupil image is coarse): within 15% of the LUT
+    cfg = load_config(small_run / "small.yaml")
+    lut = build_lut(cfg, [cfg.atmosphere.r0])
+    expected = lut_ratios(lut["optical_gain"].values[0])[0, 2]
+    assert data["ratios"]["J"][2] == pytest.approx(expected, rel=0.15)
     # a real instrument's file with NaN frames and a dead band: skipped and counted, no crash
     ds = xr.load_dataset(tel, engine="h5netcdf")
     c = ds["c_band"].values.copy()
@@ -86,7 +108,7 @@ def test_bad_input_one_line_exit_2(small_run, args, fragment):
 
 def test_mkid_simulate_then_bin(tmp_path):
     cfg = tmp_path / "sim.yaml"
-    cfg.write_text(SMALL + "source: {spectral_type: K5V, magnitude: 9, magnitude_band: H}\ndetector: {kind: mkid, preset: mec}\n")
+    cfg.write_text(BASE + "source: {spectral_type: K5V, magnitude: 9, magnitude_band: H}\ndetector: {kind: mkid, preset: mec}\n")
     h5 = tmp_path / "photons.h5"
     result = runner.invoke(app, ["mkid", "simulate", str(cfg), "--seconds", "0.02", "--out", str(h5)])
     assert result.exit_code == 0, result.output

@@ -9,7 +9,7 @@ from polypwfs.units import parse_range, to_si
 def test_presets_load_and_match_the_paper_table():
     assert {"demo", "keck2-paper"} <= set(list_presets())
     paper = load_preset("keck2-paper")
-    # ../shared/reference/simulation_parameters.csv
+    # the paper's simulation table, tests/data/simulation_parameters.csv (copy of the reference)
     assert paper.telescope.diameter == 10.0
     assert paper.telescope.resolution == 200
     assert paper.pyramid.n_pixels == 50

@@ -13,6 +13,8 @@ Two configurations:
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import xarray as xr
@@ -33,16 +35,18 @@ from polypwfs.optics.dm import DeformableMirror
 from polypwfs.optics.modes import kl_basis
 from polypwfs.optics.pupil import pupil_from_config
 
-# the paper's table "rms error in optical gain estimation when measured at the minimum or maximum
-# wavelength of each colour band" (shared/reference/og_band_edge_rms.csv): (band, r0 [m], edge)
-PAPER_BAND_EDGE_RMS = {
-    ("Z", 0.08, "min"): 0.1261, ("Z", 0.08, "max"): 0.0548, ("Y", 0.08, "min"): 0.0954,
-    ("Y", 0.08, "max"): 0.0418, ("J", 0.08, "min"): 0.0873, ("J", 0.08, "max"): 0.0372,
-    ("H", 0.08, "min"): 0.0749, ("H", 0.08, "max"): 0.0287, ("Z", 0.16, "min"): 0.0579,
-    ("Z", 0.16, "max"): 0.0239, ("Y", 0.16, "min"): 0.0402, ("Y", 0.16, "max"): 0.0170,
-    ("J", 0.16, "min"): 0.0341, ("J", 0.16, "max"): 0.0141, ("H", 0.16, "min"): 0.0267,
-    ("H", 0.16, "max"): 0.0100,
-}
+DATA = Path(__file__).resolve().parents[1] / "data"
+
+
+def _paper_band_edge_rms() -> dict:
+    """The paper's table "rms error in optical gain estimation when measured at the minimum or
+    maximum wavelength of each colour band" (tests/data/og_band_edge_rms.csv, a copy of the
+    reference table): ``{(band, r0 [m], edge): rms}``."""
+    rows = [l.split(",") for l in (DATA / "og_band_edge_rms.csv").read_text().splitlines() if l and not l.startswith("#")]
+    return {(b, float(r0) / 100, edge): float(v) for b, r0, edge, v in rows[1:]}
+
+
+PAPER_BAND_EDGE_RMS = _paper_band_edge_rms()
 R0 = [0.05, 0.08, 0.16, 0.3]
 
 SMALL = load_preset("keck2-paper").updated(
@@ -124,6 +128,9 @@ def test_band_edge_rms_against_the_paper(paper_basis):
     Reproduced: the lower edge is worse than the upper one, 8 cm worse than 16 cm, the order of
     magnitude (a few 0.01). Not reproduced: the paper's Z > Y > J > H ordering; our gains vary
     less with wavelength inside Z than the paper's (docs/optical-gains.md, "Band edges").
+    What the package claims: each entry between 0.18 and 1.25 times the paper's (measured 0.21
+    for Z at 8 cm, lower edge, to 1.14 for H at 16 cm, upper edge); the band-edge definition
+    behind the differences is left to a later study.
     """
     ours = band_edge_rms(PAPER_GEOMETRY, basis=paper_basis)  # (band, r0, edge)
     values = ours.values
@@ -131,7 +138,7 @@ def test_band_edge_rms_against_the_paper(paper_basis):
     assert np.all(values[:, 0] > values[:, 1])  # 8 cm > 16 cm
     for (band, r0, edge), ref in PAPER_BAND_EDGE_RMS.items():
         mine = float(ours.sel(band=band, r0=r0, edge=edge))
-        assert ref / 8 < mine < ref * 3, (band, r0, edge, mine, ref)
+        assert 0.18 * ref < mine < 1.25 * ref, (band, r0, edge, mine, ref)
     # the paper's longest band is its best one at 16 cm, ours is at least not the worst band there
     at16 = ours.sel(r0=0.16, edge="max").values
     assert at16[-1] < at16.max()

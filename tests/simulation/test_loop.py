@@ -36,7 +36,9 @@ def test_noise_free_residual_is_fitting_plus_servo_lag(bands):
     system = build(small(**{"pyramid.bands": bands}))
     result = run(system)
     budget = expected_residual(system)
-    assert result.summary["residual_rms_nm"] == pytest.approx(budget["total_nm"], rel=0.06)
+    # the claim (CHANGELOG, docs/simulation.md): within 2%; measured +0.3% (H), +1.7% (Z: more
+    # aliasing at the shortest wavelength), +0.1% (Z+Y+J+H) against 72.3 nm
+    assert result.summary["residual_rms_nm"] == pytest.approx(budget["total_nm"], rel=0.02)
     assert result.summary["strehl_k"] == pytest.approx(budget["strehl"], abs=0.01)
     # the PSF Strehl and the Marechal mean agree at this Strehl
     assert result.summary["strehl_k"] == pytest.approx(result.summary["strehl_k_marechal"], abs=0.01)
@@ -123,7 +125,13 @@ def test_photon_noise_compensation_uses_noise_optimal_weights(tmp_path):
     comp = OpticalGainCompensator(system, lut)
     run(system, step_hook=comp)
     w = system.weights
-    assert len(comp.record.r0) >= 2
+    # r0 tracked with photon noise (TLS, 50-frame windows, H = 11): single updates scatter widely
+    # (measured 15.2, 6.7, 13.7 cm for seed 3 and 26, 14.2, 11.1 cm for seed 4, true 15 cm), their
+    # median is within 10% (13.7 and 14.2 cm): asserted within 25%, every update inside the LUT
+    r0 = np.array(comp.record.r0)
+    assert r0.size == 3  # one update per 0.1 s period over 0.3 s
+    assert np.all((r0 >= 0.05) & (r0 <= 0.4))
+    assert np.median(r0) == pytest.approx(0.15, rel=0.25)
     np.testing.assert_allclose(w.sum(axis=0), 1.0)
     assert not np.allclose(w, 1 / 3)
     valid = system.sensor.signal.valid

@@ -111,7 +111,9 @@ def test_case1_total_equals_integral_over_its_span():
 )
 def test_H1_zyjh_over_h_ratio(sp, expected):
     flux = ph.photons_per_subaperture(sp, 10.0, "V", ZYJH, subaperture_m=0.2, throughput=0.25)
-    assert flux.sum() / flux[3] == pytest.approx(expected, rel=0.01)
+    # the claim (CHANGELOG): within 0.25%; measured 0.02% (A0V) to 0.247% (M0V), of which up to
+    # 0.22% is the rounding of the reference to three digits
+    assert flux.sum() / flux[3] == pytest.approx(expected, rel=0.0025)
 
 
 def test_H1_range_2_to_4p5():
@@ -135,7 +137,14 @@ def test_flux_figure_order_of_magnitude():
 def test_H2_twenty_thousand_photons_per_pixel():
     # 10th magnitude (V, as the flux figure) K star, 20 cm subapertures, 4 pixels each, throughput 0.4
     rate = ph.photons_per_pixel("K0V", 10.0, "V", ZYJH, subaperture_m=0.2, pixels_per_subaperture=4, throughput=0.4)
-    assert rate.sum() == pytest.approx(20e3, rel=0.10)
+    # derived by hand from the reference tables: H = V - (V-Ks) - (H-Ks) = 10 - 1.953 + 0.091 for
+    # K0V (Mamajek), H-band photons = 9.77e6 ph/s/m^2/nm (Vega, Tokunaga & Vacca) x 290 nm x
+    # 10^(-0.4 H) x (0.2 m)^2 / 4 pixels x 0.4, times (Z+Y+J+H)/H = 2.91 for K0V (physics_checks):
+    # 18.3k photons/pixel/s; 1% covers the flat-spectrum approximation inside H
+    by_hand = 2.91 * 9.77e6 * 290 * 10 ** (-0.4 * (10 - 1.953 + 0.091)) * 0.2**2 / 4 * 0.4
+    assert rate.sum() == pytest.approx(by_hand, rel=0.01)
+    # the paper says "about 20k photons/pixel/s" for a K or M star: 18.3k is 20k to one digit
+    assert round(rate.sum(), -4) == 20e3
     # a QE of 0.3 (MEC) scales the detected rate
     rate_qe = ph.photons_per_pixel(
         "K0V", 10.0, "V", ZYJH, subaperture_m=0.2, pixels_per_subaperture=4, throughput=0.4, quantum_efficiency=0.3

@@ -26,7 +26,21 @@ def test_modulation_points_follow_one_mirror(poly):
     # a fixed angle: radius 3 lambda_Z/D scaled as lambda_Z / lambda
     np.testing.assert_allclose(pyr.modulation_radii, 3.0 * BANDS[0] / BANDS)
     assert [modulation_point_count(r) for r in (3.0, 1.0, 0.0)] == [20, 8, 1]
-    assert list(pyr.modulation_counts) == [modulation_point_count(r) for r in pyr.modulation_radii]
+    # independently: one point per lambda/D of the circle's circumference 2 pi r, rounded up to
+    # the next multiple of four (OOPAO's rule, docs/pyramid.md), written as an integer search
+    def smallest_multiple_of_four_covering(r):
+        n = 4
+        while n < 2 * np.pi * r:
+            n += 4
+        return n if r > 0 else 1
+
+    # this sensor's radii (3 lambda/D at 920 nm -> 2.68, 2.21, 1.68 at 1030, 1250, 1640 nm)
+    expected = [smallest_multiple_of_four_covering(r) for r in pyr.modulation_radii]
+    assert expected == [20, 20, 16, 12]  # CHANGELOG: 20/20/16/12 points at Z/Y/J/H
+    assert list(pyr.modulation_counts) == expected
+    # and over a range of radii, including exact multiples (2 pi r = 4 k)
+    radii = np.concatenate([np.linspace(0.05, 10, 97), 4 * np.arange(1, 6) / (2 * np.pi)])
+    assert [modulation_point_count(r) for r in radii] == [smallest_multiple_of_four_covering(r) for r in radii]
     assert pyr.modulation_counts[0] > pyr.modulation_counts[-1]
 
 

@@ -3,7 +3,7 @@
 # actuator pitch: 80 px pupil, 20 px per pupil image, 21 x 21 actuators, 100 KL modes), four
 # colour bands Z, Y, J, H, r0 = 8 cm, 1 s at 500 Hz. The bands are read by the MEC MKID array
 # (R = 19 at 410 nm, QE 0.3, 10 us dead time, 5000 counts/pixel/s cap) with photon noise from a
-# G2V star of H = 10.2: about 1,100 detected photons per frame in the four bands (0.2-0.5 per
+# G2V star of H = 10.2: about 1,400 detected photons per frame in the four bands (0.2-0.35 per
 # pixel), the brightest star whose brightest pixel stays under the MEC count-rate cap, so noise
 # matters (K-band Strehl 0.74 against 0.77 noise-free) while the tracker still finds r0 within
 # 2-3% (CHANGELOG, `polypwfs demo`).
