@@ -111,14 +111,14 @@ def test_static_structure_function(population):
 def test_fourier_screen_structure_function():
     theory = von_karman_structure_function(LAGS * PIXEL, R0, L0)
     rng = np.random.default_rng(3)
-    acc = np.zeros((2, LAGS.size))
     n_real = 600
-    for _ in range(n_real):
-        acc += structure_function_xy(fourier_phase_screen(2 * N, PIXEL, R0, L0, rng)[:N, :N], LAGS)
-    ratio = acc / n_real / theory
-    np.testing.assert_allclose(ratio, 1.0, atol=0.10)
-    # the FFT screen has no power beyond Nyquist: 2-3% low at 2 pixels (extrusion is exact there)
-    assert np.all(ratio[:, 0] < 1.0)
+    samples = np.array([structure_function_xy(fourier_phase_screen(2 * N, PIXEL, R0, L0, rng)[:N, :N], LAGS)
+                        for _ in range(n_real)])  # (n_real, 2, n_lag)
+    # the FFT screen has no power beyond Nyquist: 2-3% low at 2 pixels (extrusion is exact there),
+    # a bias larger than its s.e. there; from 4 pixels on, within 3 standard errors
+    ratio = samples.mean(axis=0) / theory
+    assert np.all((ratio[:, 0] < 1.0) & (ratio[:, 0] > 0.95))
+    _within_three_standard_errors(samples[:, :, 1:], theory[1:])
 
 
 def test_temporal_structure_function_is_spatial_one(population):
@@ -146,17 +146,16 @@ def test_translated_structure_function(direction_deg):
     672 m and > 13,000 extrusions, 10 realisations) with sub-pixel offsets, D(r) is still von
     Karman along x and y, for motion along x, along y and oblique."""
     theory = von_karman_structure_function(LAGS * PIXEL, R0, L0)
-    acc = np.zeros((2, LAGS.size))
-    count = 0
+    samples = []
     for r in range(10):
         atm = single_layer(20_000 + r, direction_deg)
         for _ in range(100):
             atm.advance(134.37 * PIXEL)
-            acc += structure_function_xy(atm.opd() * TO_RAD, LAGS)
-            count += 1
+            samples.append(structure_function_xy(atm.opd() * TO_RAD, LAGS))
         assert sum(s.n_extrusions for s in atm.screens) > 13_000
-    ratio = acc / count / theory
-    np.testing.assert_allclose(ratio, 1.0, atol=0.10)
+    # snapshots 6.7 m apart share no turbulence (the pupil is 3.2 m): 1000 independent samples,
+    # within 3 standard errors at every lag
+    _within_three_standard_errors(np.array(samples), theory)
 
 
 def test_power_law_slope():

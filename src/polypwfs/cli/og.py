@@ -80,12 +80,13 @@ def og_lut_command(
         "takes about 55 s on 2 cores",
         highlight=False,
     )
-    stages = {"model": "optical gains", "gains": "table"}
+    # build_lut reports each stage when it ends: the description names the stage under way
+    next_stage = {"model": "og-lut: optical gains", "gains": "og-lut"}
     with make_progress() as progress:
-        task = progress.add_task("og-lut: KL basis and pyramid model", total=len(stages))
+        task = progress.add_task("og-lut: KL basis and pyramid model", total=len(next_stage))
 
         def on_stage(stage: str, done: int, total: int) -> None:
-            progress.update(task, advance=1, description=f"og-lut: {stages.get(stage, stage)}")
+            progress.update(task, advance=1, description=next_stage.get(stage, "og-lut"))
 
         try:
             if cache is not None:
@@ -94,7 +95,7 @@ def og_lut_command(
                 lut = build_lut(cfg, grid, correction=correction, progress=on_stage)
         except ValueError as exc:  # a configuration the model cannot sample
             _fail(exc)
-        progress.update(task, completed=len(stages), description="og-lut")
+        progress.update(task, completed=len(next_stage), description="og-lut")  # also a cache hit
     try:
         save_dataset(lut, out)
         if fits_path is not None:
