@@ -70,6 +70,12 @@ def test_telemetry_layout_round_trip(tmp_path):
     np.testing.assert_allclose(ds["wavelength"].values, [1.25e-6, 1.644e-6])
     assert ds["radial_order"].values[0] == 0 and ds["radial_order"].values[1] == 1
     np.testing.assert_allclose(np.diff(ds["time"].values), 1e-3)
+    # every coordinate and variable says what it is and in which unit; the global frame rate too
+    for name in ("time", "band", "wavelength", "mode", "radial_order", *ds.data_vars):
+        assert ds[name].attrs["long_name"] and ds[name].attrs["units"], name
+    assert ds["time"].attrs["units"] == "s" and ds["radial_order"].attrs["units"] == "1"
+    assert ds.attrs["frame_rate"] == 1000.0 and ds.attrs["frame_rate_units"] == "Hz"
+    assert "frame rate" in ds.attrs["frame_rate_long_name"]
     assert "atmosphere" in ds.attrs["config"]
     # c_poly is the equal-weight mean of the bands (no OG compensation)
     np.testing.assert_allclose(ds["c_poly"].values, ds["c_band"].values.mean(axis=1), rtol=1e-5, atol=1e-15)

@@ -81,7 +81,7 @@ def register(app: typer.Typer) -> None:
             fail(str(exc))
         console.print(
             f"{cfg.name}: build, look-up table, then two closed loops of {cfg.n_frames} frames "
-            f"(tracking only, tracking + compensation); about {DEMO_SECONDS} s on 2 cores for the demo preset",
+            f"(tracking only, tracking + compensation); about {DEMO_SECONDS} s on 2 free cores for the demo preset",
             highlight=False,
         )
         path = run_demo(cfg, out, progress=make_progress())
