@@ -81,10 +81,11 @@ def describe_system(system) -> str:
     cfg = system.config
     tel, atm, pyr, ctl = cfg.telescope, cfg.atmosphere, cfg.pyramid, cfg.control
     bands = ", ".join(system.band_names)
+    ref = "the shortest band" if pyr.modulation_wavelength is None else f"{pyr.modulation_wavelength * 1e9:.0f} nm"
     return (
         f"A single-conjugate AO loop on a {tel.diameter:g} m telescope ({tel.pupil} pupil, {tel.resolution} px across) "
         f"through {_PROFILES.get(atm.profile, atm.profile)} (frozen-flow von Kármán, r0 = {atm.r0 * 100:g} cm at 500 nm, "
-        f"L0 = {atm.L0:g} m). A pyramid modulated at {pyr.modulation:g} λ/D (at the shortest band, a fixed angle) "
+        f"L0 = {atm.L0:g} m). A pyramid modulated at {pyr.modulation:g} λ/D at {ref} (a fixed angle) "
         f"senses the wavefront in {len(system.band_names)} colour bands at once ({bands}), read by "
         f"{_detector_text(cfg)}; the guide star is {_source_text(cfg)}. Each band has its own reconstructor of "
         f"{system.n_modes} KL modes; the bands are combined and fed to an integrator (gain {ctl.gain:g}, "
