@@ -109,6 +109,12 @@ def _study(app: typer.Typer) -> None:
             study = get_study(name)
         except ValueError as exc:
             fail(str(exc))
+        console.print(
+            f"study {name} ({size} size): one JSON per case, resumable. At full size each case is a loop of "
+            "the paper's system: about 18 frames/s on 2 cores plus 40 s per calibration (CHANGELOG, "
+            "loop_rate.py), minutes per case; the bar shows the cases done and the time left",
+            highlight=False,
+        )
         with make_progress() as progress:
             task = progress.add_task(name, total=None)
             results = study(out, size=size, progress=lambda k, d, n: progress.update(task, completed=d, total=n, description=f"{name}: {k}"))
