@@ -10,7 +10,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import xarray as xr  # noqa: E402
-from matplotlib.ticker import MaxNLocator  # noqa: E402
+from matplotlib.ticker import MaxNLocator, NullFormatter  # noqa: E402
 
 __all__ = [
     "plot_strehl",
@@ -125,6 +125,7 @@ def plot_psd(curves: Mapping[str, tuple[np.ndarray, np.ndarray]], cutoff: float 
     if cutoff:
         ax.axvline(cutoff, color="k", ls=":", lw=1, label="DM cut-off")
     ax.set_xlabel("spatial frequency [m⁻¹]")
+    ax.xaxis.set_minor_formatter(NullFormatter())  # less than a decade: minor labels overlap
     ax.set_ylabel("residual OPD PSD [m² / (m⁻¹)²]")
     ax.grid(alpha=0.3, which="both")
     _legend_above(fig, ax)

@@ -16,6 +16,7 @@ import numpy as np
 from .. import __version__, plots
 from ..io import save_dataset, write_json
 from ..report import Report
+from .loop import NOISE_FREE_RATE
 
 __all__ = ["write_run", "loop_report", "SUMMARY_COLUMNS", "describe_system", "configuration_rows", "frame_unit"]
 
@@ -42,8 +43,8 @@ def _noisy(cfg) -> bool:
 
 
 def frame_unit(cfg) -> str:
-    """What a detector frame counts: detected photons (noisy) or expected counts (noise-free)."""
-    return "photons" if _noisy(cfg) else "expected counts"
+    """What a detector frame counts: detected photons (noisy) or nominal expected counts (noise-free)."""
+    return "photons" if _noisy(cfg) else "nominal counts"
 
 
 def _detector_text(cfg) -> str:
@@ -118,11 +119,11 @@ def configuration_rows(system) -> dict:
     }
 
 
-def _summary_row(label: str, summary: Mapping, telemetry) -> dict:
+def _summary_row(label: str, summary: Mapping, telemetry, noisy: bool) -> dict:
     row = {"run": label, **{k: v for k, v in summary.items() if not isinstance(v, list)}}
     if "r0_tracked_m" in summary:
         row["r0_tracked_cm"] = summary["r0_tracked_m"] * 100
-    if "photons" in telemetry:
+    if noisy and "photons" in telemetry:  # noise-free counts are nominal (loop.NOISE_FREE_RATE)
         row["photons_per_frame"] = float(np.nanmean(telemetry["photons"].values.sum(axis=-1)))
     return row
 
@@ -153,7 +154,7 @@ def loop_report(title: str, system, results: dict, files: Mapping[str, str] | No
              for label, name in files.items()}
     links["summary.json"] = "the summary table below, one entry per run, with build and loop timings"
     rep.add_links("Output files", links)
-    rows = [_summary_row(k, r.summary, r.telemetry) for k, r in results.items()]
+    rows = [_summary_row(k, r.summary, r.telemetry, _noisy(system.config)) for k, r in results.items()]
     columns = {k: h for k, h in SUMMARY_COLUMNS.items() if any(k in r for r in rows)}
     rep.add_table("Summary (after the settling time)", rows, columns)
 
@@ -164,23 +165,27 @@ def loop_report(title: str, system, results: dict, files: Mapping[str, str] | No
     labels = list(results)
     tel = {k: r.telemetry for k, r in results.items()}
     lam = system.config.run.metric_wavelength * 1e6
-    both = " and ".join(f"'{k}'" for k in labels)
-    rep.add_figure("strehl", f"Strehl ratio at {lam:.2f} µm vs time, runs {both} (Maréchal, per frame; thick: 50 ms running mean).",
+    both = ("runs " if len(labels) > 1 else "run ") + " and ".join(f"'{k}'" for k in labels)
+    rep.add_figure("strehl", f"Strehl ratio at {lam:.2f} µm vs time, {both} (Maréchal, per frame; thick: 50 ms running mean).",
                    plots.plot_strehl(tel, lam), source(labels, "strehl_k"))
-    rep.add_figure("residual_rms", f"Residual wavefront rms over the pupil vs time, runs {both}.",
+    rep.add_figure("residual_rms", f"Residual wavefront rms over the pupil vs time, {both}.",
                    plots.plot_residual_rms(tel), source(labels, "residual_rms_nm"))
     strehls = ", ".join(f"'{k}' {r.summary['strehl_k']:.3f}" for k, r in results.items())
     first = next(iter(results.values()))
-    rep.add_figure("psf", f"Long-exposure PSF at {lam:.2f} µm after the settling time, runs {both} (Strehl {strehls}).",
+    rep.add_figure("psf", f"Long-exposure PSF at {lam:.2f} µm after the settling time, {both} (Strehl {strehls}).",
                    plots.plot_psf({f"{k} — SR {r.summary['strehl_k']:.3f}": r.psf for k, r in results.items()}, first.psf_sampling),
                    "the residual phase of each run (not stored)")
     cutoff = 0.5 / system.dm.pitch
-    rep.add_figure("psd", f"Radially averaged residual PSD, runs {both}; dotted: the DM cut-off 1/(2 pitch).",
+    rep.add_figure("psd", f"Radially averaged residual PSD, {both}; dotted: the DM cut-off 1/(2 pitch).",
                    plots.plot_psd({k: (r.psd_frequency, r.psd) for k, r in results.items()}, cutoff),
                    "the residual phase of each run (not stored)")
     last = labels[-1]
     unit = frame_unit(system.config)
-    rep.add_figure("frames", f"Run '{last}': PWFS detector frame per colour band, the last frame of the run, in {unit} per pixel.",
+    nominal = "" if _noisy(system.config) else (
+        f" Noise-free run: the counts are those of a nominal {NOISE_FREE_RATE:.0e} photons/s entering the pyramid "
+        "(only the shape is meaningful)."
+    )
+    rep.add_figure("frames", f"Run '{last}': PWFS detector frame per colour band, the last frame of the run, in {unit} per pixel.{nominal}",
                    plots.plot_frames(results[last].frames, system.band_names, unit),
                    source([last], "photons (the per-band totals)"))
     return rep
