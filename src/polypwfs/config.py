@@ -44,6 +44,7 @@ __all__ = [
     "DMConfig",
     "ControlConfig",
     "OpticalGainConfig",
+    "ADCConfig",
     "RunConfig",
     "SystemConfig",
     "load_config",
@@ -184,6 +185,25 @@ class PyramidConfig(_Section):
     field_stop: float | None = Field(None, gt=0, description="field stop half-width [lambda/D at the reference]")
     signal: Literal["intensities", "slopes"] = "intensities"
     precision: Literal["single", "double"] = "single"
+    glass: str | None = Field(None, description="glass of the pyramid faces (N-BK7, fused_silica, ...); None: achromatic")
+    apex_angle: Angle = Field(0.0, ge=0, lt=60, description="apex (base) angle of the faces [deg]")
+    second_glass: str | None = Field(None, description="second glass of a double pyramid (opposed apex)")
+    second_apex_angle: Angle = Field(0.0, ge=0, lt=60, description="apex angle of the second glass [deg]")
+    glass_reference_wavelength: Length | None = Field(None, gt=100e-9, lt=20e-6, description="wavelength of nominal pupil registration")
+    pupil_shift: float = Field(0.0, ge=-4, le=4, description="pupil registration error, outwards [detector pixels]")
+    flattening: float = Field(1.0, gt=0, le=1, description="face slope relative to the nominal pyramid (< 1: flattened)")
+
+    @field_validator("glass", "second_glass")
+    @classmethod
+    def _known_glass(cls, value: Any, info: ValidationInfo) -> Any:
+        if value is not None:
+            from .optics.glass import get_glass
+
+            try:
+                get_glass(value)
+            except ValueError as err:
+                raise ValueError(f"pyramid.{info.field_name}: {str(err).removeprefix('glass: ')}") from None
+        return value
 
     @field_validator("bands", mode="before")
     @classmethod
@@ -271,6 +291,46 @@ class OpticalGainConfig(_Section):
         return self
 
 
+class ADCConfig(_Section):
+    """Atmospheric dispersion at the observation and the sensing path's ADC (two counter-rotating
+    prism stacks, :mod:`polypwfs.optics.adc`). ``enabled=False``: no dispersion (zenith)."""
+
+    enabled: bool = False
+    zenith_angle: Angle = Field(45.0, ge=0, le=70, description="true zenith angle [deg]")
+    set_zenith_angle: Angle | None = Field(None, ge=0, le=70, description="zenith angle the ADC is set for [deg] (None: the true one)")
+    rotation_error: Angle = Field(0.0, ge=-90, le=90, description="error of each prism's rotation [deg]")
+    orientation_error: Angle = Field(0.0, ge=-180, le=180, description="dispersion axis error from the elevation axis [deg]")
+    parallactic_angle: Angle = Field(90.0, ge=-360, le=360, description="elevation axis on the detector, from +x [deg]")
+    glasses: tuple[str, ...] = Field(("N-BK7", "fused_silica", "CaF2"), description="glasses of each prism stack")
+    design_zenith: Angle = Field(60.0, gt=0, le=75, description="zenith angle corrected at rotation 0 [deg]")
+    band: tuple[Length, Length] = Field((800e-9, 1800e-9), description="ADC design band [m]")
+    pressure: float = Field(60.5e3, gt=1e3, le=1.2e5, description="(dry-air) pressure [Pa]")
+    temperature: float = Field(275.5, gt=150, le=350, description="air temperature [K]")
+    relative_humidity: float = Field(0.0, ge=0, le=1, description="relative humidity (ciddor only)")
+    model: Literal["smith", "ciddor", "owens", "edlen"] = Field("smith", description="refractivity model the ADC is set from")
+    sky_model: Literal["smith", "ciddor", "owens", "edlen"] | None = Field(None, description="refractivity of the sky (None: = model)")
+
+    @field_validator("glasses")
+    @classmethod
+    def _known_glasses(cls, value: Any) -> Any:
+        from .optics.glass import get_glass
+
+        if len(value) < 2:
+            raise ValueError(f"adc.glasses: need at least two glasses, got {list(value)}")
+        for g in value:
+            try:
+                get_glass(g)
+            except ValueError as err:
+                raise ValueError(f"adc.glasses: {str(err).removeprefix('glass: ')}") from None
+        return value
+
+    @model_validator(mode="after")
+    def _check(self) -> "ADCConfig":
+        if not self.band[0] < self.band[1]:
+            raise ValueError(f"adc.band: start {self.band[0]} m must be below end {self.band[1]} m")
+        return self
+
+
 class RunConfig(_Section):
     """Run length and metrics."""
 
@@ -294,6 +354,7 @@ class SystemConfig(_Section):
     dm: DMConfig = DMConfig()
     control: ControlConfig = ControlConfig()
     optical_gain: OpticalGainConfig = OpticalGainConfig()
+    adc: ADCConfig = ADCConfig()
     run: RunConfig = RunConfig()
 
     @model_validator(mode="after")
