@@ -43,8 +43,9 @@ import numpy as np
 import scipy.fft as sfft
 
 from ..optics.fourier import centred_coordinates
+from ..optics.glass import prism_stack_deviation
 
-__all__ = ["Pyramid", "PyramidGeometry", "PyramidSignal", "modulation_point_count", "pyramid_phase"]
+__all__ = ["Pyramid", "PyramidGeometry", "PyramidSignal", "image_offsets", "modulation_point_count", "pyramid_optics", "pyramid_phase"]
 
 MASK_MEMORY_BUDGET = 256 * 2**20
 """Bytes above which the pyramid keeps separable mask factors instead of full 2-D masks."""
@@ -69,6 +70,70 @@ def pyramid_phase(u: np.ndarray, c: float) -> np.ndarray:
     focal coordinate [lambda/D].
     """
     return 2 * np.pi * c * np.abs(u)
+
+
+def image_offsets(
+    wavelengths: np.ndarray,
+    geometry: "PyramidGeometry",
+    *,
+    glass: str | None = None,
+    apex_angle: float = 0.0,
+    second_glass: str | None = None,
+    second_apex_angle: float = 0.0,
+    reference_wavelength: float | None = None,
+    pupil_shift: float = 0.0,
+    flattening: float = 1.0,
+) -> np.ndarray:
+    """Pupil-image offset from the axis ``c(lambda)`` [pupil diameters], the pyramid's face slope.
+
+    A face deviating the beam by ``delta`` moves its pupil image by ``f_cam delta`` on the
+    detector, and its focal-plane phase is ``2 pi c |u|`` with ``c = F delta`` (``u`` in
+    lambda/D, ``F`` the focal ratio on the pyramid): ``c`` does not depend on lambda except
+    through the glass, so::
+
+        c(lambda) = c_ref delta(lambda) / delta(lambda_g),
+        c_ref     = flattening * (n_pixels + gap) / (2 n_pixels) + pupil_shift / n_pixels
+
+    with ``delta`` the deviation of a face (:func:`polypwfs.optics.glass.prism_stack_deviation`:
+    one glass of apex ``apex_angle``, or a double pyramid with a second glass of opposed apex
+    ``second_apex_angle``) and ``lambda_g`` the wavelength at which the images sit at their
+    nominal position (default: the middle of ``wavelengths``). No glass: ``c = c_ref``.
+
+    Returns
+    -------
+    ndarray, shape (n_wavelength,)
+    """
+    wavelengths = np.atleast_1d(np.asarray(wavelengths, dtype=float))
+    c_ref = flattening * geometry.image_offset + pupil_shift / geometry.n_pixels
+    if glass is None:
+        if second_glass is not None:
+            raise ValueError("pyramid.second_glass: needs pyramid.glass")
+        return np.full(wavelengths.size, c_ref)
+    if not apex_angle > 0:
+        raise ValueError(f"pyramid.apex_angle: must be > 0 [rad] with a glass, got {apex_angle}")
+    lam_g = 0.5 * (wavelengths.min() + wavelengths.max()) if reference_wavelength is None else float(reference_wavelength)
+    glasses, apexes = [glass], [apex_angle]
+    if second_glass is not None:
+        glasses.append(second_glass)
+        apexes.append(-abs(second_apex_angle))
+    d = prism_stack_deviation(glasses, apexes, np.append(wavelengths, lam_g))
+    if abs(d[-1]) < 1e-12:
+        raise ValueError("pyramid.second_apex_angle: the double pyramid does not deviate at the reference wavelength")
+    return c_ref * d[:-1] / d[-1]
+
+
+def pyramid_optics(cfg) -> dict:
+    """Glass, registration and flattening arguments of :class:`Pyramid` from a
+    :class:`~polypwfs.config.PyramidConfig` (its angles are in degrees)."""
+    return {
+        "glass": cfg.glass,
+        "apex_angle": np.radians(cfg.apex_angle),
+        "second_glass": cfg.second_glass,
+        "second_apex_angle": np.radians(cfg.second_apex_angle),
+        "glass_reference_wavelength": cfg.glass_reference_wavelength,
+        "pupil_shift": cfg.pupil_shift,
+        "flattening": cfg.flattening,
+    }
 
 
 @dataclass(frozen=True)
@@ -154,6 +219,21 @@ class Pyramid:
         Floating-point precision of the propagation.
     n_threads : int, optional
         Threads for the batched inverse transforms (default: all cores, at most 8).
+    glass, apex_angle, second_glass, second_apex_angle : optional
+        Glass of the pyramid faces and their apex (base) angle [rad]; a second glass with an
+        opposed apex makes a double pyramid. The pupil-image separation then follows the faces'
+        deviation, ``c(lambda) = c_ref delta(lambda) / delta(lambda_g)`` (:func:`image_offsets`).
+        ``glass=None``: an achromatic pyramid (the same separation at every wavelength).
+    glass_reference_wavelength : float, optional
+        Wavelength at which the pupil images sit at their nominal (registered) position [m];
+        default the middle of the simulated range.
+    pupil_shift : float
+        Registration error: each pupil image is shifted outwards by this many detector pixels
+        along both axes at the glass reference wavelength (0.5: half a pixel).
+    flattening : float
+        Face slope relative to the nominal pyramid, in (0, 1]; below
+        ``n_pixels / (n_pixels + pupil_separation)`` the pupil images overlap (the flattened
+        pyramid of Fauvarque et al. 2017).
     """
 
     def __init__(
@@ -170,6 +250,13 @@ class Pyramid:
         field_stop: float | None = None,
         precision: str = "single",
         n_threads: int | None = None,
+        glass: str | None = None,
+        apex_angle: float = 0.0,
+        second_glass: str | None = None,
+        second_apex_angle: float = 0.0,
+        glass_reference_wavelength: float | None = None,
+        pupil_shift: float = 0.0,
+        flattening: float = 1.0,
     ) -> None:
         pupil = np.asarray(pupil, dtype=float)
         wavelengths = np.atleast_1d(np.asarray(wavelengths, dtype=float))
@@ -191,6 +278,8 @@ class Pyramid:
             raise ValueError("wavelengths: must be sorted increasing and distinct")
         if precision not in ("single", "double"):
             raise ValueError(f"precision: must be 'single' or 'double', got {precision!r}")
+        if not (0.0 < flattening <= 1.0):
+            raise ValueError(f"flattening: must be in (0, 1], got {flattening}")
 
         self.geometry = PyramidGeometry(n_res, n_pixels, samples_per_pixel, pupil_separation)
         self.pupil = pupil
@@ -243,19 +332,63 @@ class Pyramid:
         # => amplitude scale du / (n_res M sqrt(sum|P|^2))
         scale = du / (n_res * m * np.sqrt(float(np.sum(pupil**2))))
 
-        # --- every (wavelength, modulation point) on one flat batch axis. The PSF position a_k
+        # --- pupil-image offset per wavelength (pyramid glass), registration, flattening
+        self.image_offsets = image_offsets(
+            wavelengths, g, glass=glass, apex_angle=apex_angle, second_glass=second_glass,
+            second_apex_angle=second_apex_angle, reference_wavelength=glass_reference_wavelength,
+            pupil_shift=pupil_shift, flattening=flattening,
+        )  # (n_wl,) [pupil diameters]
+        reach = (self.image_offsets.max() + 0.5) * n_pixels
+        if reach > n_pixels + pupil_separation + 1e-9:
+            raise ValueError(
+                f"pupil_shift: the pupil images reach {reach:.2f} px from the axis, beyond the "
+                f"detector half-width {n_pixels + pupil_separation} px (raise pupil_separation)"
+            )
+        # quadrants are cut where the images are, to the nearest whole pixel (re-registration).
+        # The optical axis is at detector pixel 0 of the periodic frame: the images sit at
+        # +-c n_pixels from it, i.e. at c n_pixels and (frame - c n_pixels).
+        frame, c_med = 2 * (n_pixels + pupil_separation), float(np.median(self.image_offsets)) * n_pixels
+        self.registered_slots = (int(np.round(c_med - n_pixels / 2)), int(np.round(frame - c_med - n_pixels / 2)))
+        self._mask_grid = (u, du, x, tilt_y, centring, inside, scale)
+        self.psf_offsets = np.zeros((wavelengths.size, 2))  # (n_wl, 2) [lambda/D at each lambda]
+        self._build_masks()
+
+        # --- work split: every thread gets an equal, contiguous share of the flat
+        # (batch, wavelength, modulation point) list, cut into blocks sized to stay in L2
+        self._n_threads = max(1, min(8, os.cpu_count() or 1) if n_threads is None else n_threads)
+        # bytes per point: tilted pupil field, row transforms, column transforms, focal plane
+        per_point = (n_res * n_res + 2 * n_res * self._n_fft + self._n_fft * m + m * m) * np.dtype(self._complex).itemsize
+        self._block = max(1, (3 << 20) // per_point)
+        self._starts = np.concatenate([[0], np.cumsum(self.modulation_counts)])
+        self._plans: dict[int, list] = {}
+        self._pool = ThreadPoolExecutor(self._n_threads) if self._n_threads > 1 else None
+        self._reference: np.ndarray | None = None
+        self._workspaces: dict[int, dict] = {}
+
+    def _build_masks(self) -> None:
+        """Focal-plane masks and fractional pupil tilts of every (wavelength, modulation point).
+
+        The PSF of wavelength ``lambda`` sits at ``a_k + o_lambda`` on the pyramid (``a_k`` the
+        modulation points, ``o_lambda`` the static :attr:`psf_offsets`, e.g. residual atmospheric
+        dispersion); the face slope of wavelength ``lambda`` is :attr:`image_offsets` ``[lambda]``.
+        """
+        g, wavelengths = self.geometry, self.wavelengths
+        u, du, x, tilt_y, centring, inside, scale = self._mask_grid
+        m = g.n_focal
+        # Every (wavelength, modulation point) on one flat batch axis. The PSF position a_k
         # is split into a whole number of focal samples, applied by shifting the sampled mask
         # (exact on the grid), and a fraction, applied as a pupil tilt before the forward DFT
         # (exact for the band-limited field). Shifting the mask by the fraction instead would
         # resample its edges differently at every point and leave the diffraction that wraps
         # around the periodic detector plane coherent over the modulation cycle, biasing the
         # low-order response (by 15% for tip/tilt at the paper's sampling; docs/peers.md).
-        c = g.image_offset
         half_sample = 0.5 / (g.n_pixels * g.samples_per_pixel)  # [D]
         lam_index = np.repeat(np.arange(wavelengths.size), self.modulation_counts)
+        c = self.image_offsets[lam_index][:, None]  # (n_items, 1) face slope [pupil diameters]
         theta = np.concatenate([2 * np.pi * np.arange(n) / n for n in self.modulation_counts])
         radius = self.modulation_radii[lam_index]
-        shift = np.stack([radius * np.cos(theta), radius * np.sin(theta)]) / du  # (2, n_items) samples
+        circle = np.stack([radius * np.cos(theta), radius * np.sin(theta)])  # (2, n_items) [lambda/D]
+        shift = (circle + self.psf_offsets[lam_index].T) / du  # (2, n_items) samples
         whole = np.round(shift)
         frac = (shift - whole) * du  # (2, n_items) [lambda/D]
         self._tilt_x = np.exp(2j * np.pi * frac[0][:, None] * x[None, :]).astype(self._complex)  # (n_items, n_res)
@@ -279,18 +412,6 @@ class Pyramid:
             self._mask_y = mask_y.astype(self._complex)
         self.modulation_angles = theta
 
-        # --- work split: every thread gets an equal, contiguous share of the flat
-        # (batch, wavelength, modulation point) list, cut into blocks sized to stay in L2
-        self._n_threads = max(1, min(8, os.cpu_count() or 1) if n_threads is None else n_threads)
-        # bytes per point: tilted pupil field, row transforms, column transforms, focal plane
-        per_point = (n_res * n_res + 2 * n_res * self._n_fft + self._n_fft * m + m * m) * np.dtype(self._complex).itemsize
-        self._block = max(1, (3 << 20) // per_point)
-        self._starts = np.concatenate([[0], np.cumsum(self.modulation_counts)])
-        self._plans: dict[int, list] = {}
-        self._pool = ThreadPoolExecutor(self._n_threads) if self._n_threads > 1 else None
-        self._reference: np.ndarray | None = None
-        self._workspaces: dict[int, dict] = {}
-
     # ------------------------------------------------------------------ properties
     @property
     def n_wavelengths(self) -> int:
@@ -305,6 +426,32 @@ class Pyramid:
     def n_propagations(self) -> int:
         """Inverse transforms per frame (sum of modulation points over wavelengths)."""
         return int(self.modulation_counts.sum())
+
+    @property
+    def images_overlap(self) -> bool:
+        """Whether neighbouring pupil images overlap at some wavelength (``2 c < 1``)."""
+        return bool(np.any(2 * self.image_offsets < 1 - 1e-12))
+
+    def set_psf_offsets(self, offsets: np.ndarray) -> None:
+        """Move each wavelength's PSF on the pyramid by a static offset (a chromatic tip/tilt).
+
+        Residual atmospheric dispersion tilts each wavelength by its own angle ``r(lambda)``;
+        on the pyramid that is a shift of the PSF (and of its modulation circle) by
+        ``r(lambda) D / lambda``. Applied exactly, in the masks and fractional pupil tilts, so
+        frames cost the same as without. The cached :attr:`reference_intensities` are dropped
+        (they follow the current offsets); sensors keep the references they calibrated with.
+
+        Parameters
+        ----------
+        offsets : ndarray, shape (n_wavelength, 2)
+            (x, y) offsets [lambda/D at each wavelength].
+        """
+        offsets = np.asarray(offsets, dtype=float)
+        if offsets.shape != (self.n_wavelengths, 2):
+            raise ValueError(f"psf_offsets: shape must be ({self.n_wavelengths}, 2), got {offsets.shape}")
+        self.psf_offsets = offsets.copy()
+        self._build_masks()
+        self._reference = None
 
     # ------------------------------------------------------------------ physics
     def _map(self, fn, n_items: int) -> None:
@@ -497,17 +644,23 @@ class Pyramid:
         """Detector pixels covered by the four geometric pupil images, shape (ny, nx) bool.
 
         A pixel is in the footprint when the pupil transmission averaged over it exceeds
-        ``threshold``.
+        ``threshold`` in any image at any wavelength: images at non-integer positions (glass
+        dispersion, ``pupil_shift``) are resampled linearly, and overlapping images (flattened
+        pyramid) are united.
         """
         g = self.geometry
         f = g.n_res // g.n_pixels
-        binned = self.pupil.reshape(g.n_pixels, f, g.n_pixels, f).mean(axis=(1, 3)) > threshold
-        out = np.zeros(self.detector_shape, bool)
-        for r in g.pupil_slots:
-            for c in g.pupil_slots:
-                out[r : r + g.n_pixels, c : c + g.n_pixels] = binned
-        return out
-
+        binned = self.pupil.reshape(g.n_pixels, f, g.n_pixels, f).mean(axis=(1, 3))  # (n_px, n_px)
+        ny, nx = self.detector_shape
+        cover = np.zeros((ny, nx))
+        # the optical axis is at pixel 0 of the periodic frame; images at +-c n_pixels from it
+        for c in np.unique(np.round(self.image_offsets, 9)):
+            for sy in (-1, 1):
+                for sx in (-1, 1):
+                    y0 = sy * c * g.n_pixels - 0.5 * g.n_pixels  # first pixel edge of the image
+                    x0 = sx * c * g.n_pixels - 0.5 * g.n_pixels
+                    cover = np.maximum(cover, _place(binned, y0, x0, (ny, nx)))
+        return cover > threshold
     def quadrants(self, frame: np.ndarray) -> np.ndarray:
         """Cut the four pupil images out of detector frames.
 
@@ -518,10 +671,12 @@ class Pyramid:
         Returns
         -------
         ndarray, shape (..., 2, 2, n_pixels, n_pixels)
-            ``[..., row, col, y, x]``: images in the lower/upper row and left/right column.
+            ``[..., row, col, y, x]``: images in the lower/upper row and left/right column, cut
+            at :attr:`registered_slots` (the geometric slots unless the images were moved by a
+            whole pixel or more: glass, ``pupil_shift``).
         """
         g = self.geometry
-        r0, r1 = g.pupil_slots
+        r0, r1 = self.registered_slots
         n = g.n_pixels
         rows = np.stack([frame[..., r0 : r0 + n, :], frame[..., r1 : r1 + n, :]], axis=-3)
         return np.stack([rows[..., r0 : r0 + n], rows[..., r1 : r1 + n]], axis=-3)
@@ -551,6 +706,25 @@ class Pyramid:
             self._pool = ThreadPoolExecutor(self._n_threads)
 
 
+def _place(image: np.ndarray, y0: float, x0: float, shape: tuple[int, int]) -> np.ndarray:
+    """``image`` (n, n) pixel averages placed with its lower corner at (y0, x0) [pixels] on a
+    zero periodic frame of ``shape`` (indices wrap), linearly resampled (the fraction of each
+    pixel it covers)."""
+
+    def axis(origin: float, n: int, size: int) -> np.ndarray:
+        k = int(np.floor(origin + 1e-9))
+        frac = origin - k
+        w = np.zeros((size, n))  # w[pixel, image column]
+        cols = np.arange(n)
+        for off, weight in ((0, 1.0 - frac), (1, frac)):
+            if weight > 1e-12:
+                np.add.at(w, ((k + cols + off) % size, cols), weight)
+        return w
+
+    n = image.shape[0]
+    return axis(y0, n, shape[0]) @ image @ axis(x0, n, shape[1]).T
+
+
 # ---------------------------------------------------------------------- signals
 class PyramidSignal:
     """Turn per-band detector frames into WFS signals.
@@ -577,6 +751,11 @@ class PyramidSignal:
     def __init__(self, pyramid: Pyramid, reference: np.ndarray, kind: str = "intensities") -> None:
         if kind not in ("intensities", "slopes"):
             raise ValueError(f"pyramid.signal: must be 'intensities' or 'slopes', got {kind!r}")
+        if kind == "slopes" and pyramid.images_overlap:
+            raise ValueError(
+                "pyramid.signal: 'slopes' needs separated pupil images; the pupil images overlap "
+                "(flattened pyramid), use 'intensities'"
+            )
         self.kind = kind
         self._pyramid = pyramid
         g = pyramid.geometry
