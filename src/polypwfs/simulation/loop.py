@@ -20,6 +20,7 @@ from threadpoolctl import threadpool_limits
 from ..atmosphere.screens import Atmosphere
 from ..config import SystemConfig
 from ..control.integrator import ModalIntegrator
+from ..optics.adc import AtmosphericDispersion
 from ..optics.dm import DeformableMirror
 from ..optics.modes import ModalBasis, kl_basis
 from ..optics.psf import LongExposurePSF, residual_psd
@@ -28,7 +29,7 @@ from ..reconstruction.calibration import InteractionMatrix, push_pull, reconstru
 from ..reconstruction.polychromatic import combine, equal_weights
 from ..spectral.bands import resolve_bands
 from ..wfs.mkid import build_detector
-from ..wfs.pyramid import Pyramid
+from ..wfs.pyramid import Pyramid, pyramid_optics
 from ..wfs.sensor import PolychromaticPWFS, spectral_sampling
 from .telemetry import TelemetryRecorder
 
@@ -81,6 +82,7 @@ class AOSystem:
     rng: np.random.Generator
     seeds: dict = field(default_factory=dict)
     timings: dict = field(default_factory=dict)
+    dispersion: AtmosphericDispersion | None = None  # residual dispersion on the sensing path (config.adc)
 
     def reset(self, **changes) -> None:
         """Restart the loop from the same turbulence and noise: a fresh atmosphere from the
@@ -157,6 +159,7 @@ def _build(config: SystemConfig, progress: Callable[[str, int, int], None] | Non
         pupil_separation=pyr_cfg.pupil_separation,
         field_stop=pyr_cfg.field_stop,
         precision=pyr_cfg.precision,
+        **pyramid_optics(pyr_cfg),
     )
     detector = build_detector(
         config.detector, bands, sampling.wavelengths, pyramid.detector_shape,
@@ -178,6 +181,10 @@ def _build(config: SystemConfig, progress: Callable[[str, int, int], None] | Non
     interaction = InteractionMatrix(matrix, sampling.band_names, sampling.band_wavelengths, config.control.calibration_amplitude)
     recon = reconstructors(matrix).astype(real)
     timings["calibration_s"] = _time.perf_counter() - t0
+    # on sky: each sensing wavelength's PSF moves by the ADC's residual dispersion (calibrated without)
+    dispersion = AtmosphericDispersion.from_config(config.adc) if config.adc.enabled else None
+    if dispersion is not None:
+        dispersion.apply(pyramid, tel.diameter)
 
     n_band, n_mode = len(bands), basis.n_modes
     integrator = ModalIntegrator(n_mode, config.control.gain, config.control.delay)
@@ -197,6 +204,7 @@ def _build(config: SystemConfig, progress: Callable[[str, int, int], None] | Non
         rng=np.random.default_rng(seeds["noise"]),
         seeds=seeds,
         timings=timings,
+        dispersion=dispersion,
     )
 
 
