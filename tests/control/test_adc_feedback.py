@@ -53,3 +53,14 @@ def test_feedback_converges_and_diverges_with_the_sign_flipped(noise_free):
     assert good["chromatic_tilt_after_lambda_z_over_d"] < 0.06 * good["chromatic_tilt_before_lambda_z_over_d"]
     assert good["rotation_end_deg"] == pytest.approx(good["rotation_correct_deg"], abs=1.0)
     assert bad["chromatic_tilt_after_lambda_z_over_d"] > 1.5 * bad["chromatic_tilt_before_lambda_z_over_d"]
+
+
+def test_reset_changes_the_zenith_angle_without_a_rebuild(noise_free):
+    system = build(noise_free)
+    before = system.sensor.pyramid.psf_offsets.copy()
+    system.reset(**{"adc.set_zenith_angle": 45.0})  # now set for the true zenith angle
+    after = system.sensor.pyramid.psf_offsets
+    # the chromatic offsets shrink from ~100 mas p-v to the ADC's < 1 mas design residual
+    assert np.ptp(after[:, 1] * system.sensor.pyramid.wavelengths) < 0.02 * np.ptp(before[:, 1] * system.sensor.pyramid.wavelengths)
+    system.reset(**{"adc.enabled": False})
+    assert np.all(system.sensor.pyramid.psf_offsets == 0) and system.dispersion is None

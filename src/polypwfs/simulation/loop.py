@@ -89,10 +89,11 @@ class AOSystem:
         recorded seed, zero DM, unit optical gains, equal weights, configured loop gains.
 
         ``changes`` are dotted config updates that need no rebuild (``atmosphere.r0``,
-        ``atmosphere.L0``, wind, ``control.gain``, ``optical_gain.*``), e.g. to sweep r0 on one
-        calibrated system.
+        ``atmosphere.L0``, wind, ``control.gain``, ``optical_gain.*``, ``adc.*``), e.g. to sweep
+        r0 or the zenith angle on one calibrated system. The ADC is reset to its configured
+        rotation.
         """
-        allowed = ("atmosphere.", "control.gain", "optical_gain.", "run.", "seed")
+        allowed = ("atmosphere.", "control.gain", "optical_gain.", "run.", "seed", "adc.")
         for key in changes:
             if not key.startswith(allowed):
                 raise ValueError(f"{key}: changing it needs a rebuild (use build(config))")
@@ -106,6 +107,11 @@ class AOSystem:
         self.integrator = ModalIntegrator(self.n_modes, cfg.control.gain, cfg.control.delay)
         self.optical_gains[...] = 1.0
         self.weights[...] = equal_weights(*self.weights.shape)
+        self.dispersion = AtmosphericDispersion.from_config(cfg.adc) if cfg.adc.enabled else None
+        if self.dispersion is not None:
+            self.dispersion.apply(self.sensor.pyramid, cfg.telescope.diameter)
+        else:
+            self.sensor.pyramid.set_psf_offsets(np.zeros((self.sensor.pyramid.n_wavelengths, 2)))
 
     @property
     def band_names(self) -> tuple[str, ...]:
