@@ -30,6 +30,7 @@ def register(name: str):
 def get_study(name: str) -> Callable:
     """A registered study by name (imports the study modules on first use)."""
     from . import band_loops, og_band_edges, og_tracking  # noqa: F401  (registration side effect)
+    from . import adc_feedback, adc_residual, flattened_pyramid, pupil_dispersion  # noqa: F401
 
     if name not in STUDIES:
         raise ValueError(f"study: unknown study {name!r} (available: {', '.join(sorted(STUDIES))})")
