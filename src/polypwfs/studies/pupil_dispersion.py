@@ -40,6 +40,7 @@ from ..optics.pupil import pupil_from_config
 from ..spectral.bands import get_band
 from ..wfs.pyramid import Pyramid, PyramidSignal
 from . import register
+from ..io import save_dataset
 from .outputs import write_study
 from .pwfs_response import BandedPyramid, modal_noise, signal_jacobian
 
@@ -245,7 +246,7 @@ def _figure(g: xr.Dataset, r: xr.Dataset, sr: xr.Dataset):
     hi = _high(r)
     for over in r.oversampling.values:
         for sig, ls in (("slopes", "-"), ("intensities", "--")):
-            ax[1].plot(r.shift, r.relative_sensitivity.sel(oversampling=over, signal=sig)[:, hi].mean("mode"), ls + "o",
+            ax[1].plot(r["shift"], r.relative_sensitivity.sel(oversampling=over, signal=sig)[:, hi].mean("mode"), ls + "o",
                        label=f"{sig}, oversampling {over}")
     ax[1].set(xlabel="mis-registration [pixel]", ylabel="high-order sensitivity (rel.)", title="pupil registration")
     ax[1].legend(fontsize=7)
@@ -274,7 +275,7 @@ def headline(g: xr.Dataset, r: xr.Dataset, sr: xr.Dataset) -> dict:
         "pupil_spread_relative": {str(gl): float(v) for gl, v in zip(g.glass.values, g.pupil_spread_relative.values)},
         "pupil_spread_px_paper_geometry_27px": {str(gl): 27.0 * float(v) for gl, v in zip(g.glass.values, g.pupil_spread_relative.values)},
         "registration_high_order_relative_sensitivity_at_0.5px": {
-            f"{sig}_oversampling{o}": float(r.relative_sensitivity.sel(oversampling=o, signal=sig, shift=r.shift[-1])[hi_r].mean())
+            f"{sig}_oversampling{o}": float(r.relative_sensitivity.sel(oversampling=o, signal=sig, shift=float(r["shift"][-1]))[hi_r].mean())
             for o in r.oversampling.values for sig in r.signal.values
         },
         "superresolution_joint_sensitivity_above_nyquist_glass_over_achromatic": float(
@@ -289,9 +290,15 @@ def headline(g: xr.Dataset, r: xr.Dataset, sr: xr.Dataset) -> dict:
 @register("pupil_dispersion")
 def pupil_dispersion(out: str | Path, *, size: str = "full", progress=None) -> dict:
     """Run the three parts; write results.nc (groups merged by prefix), figure.png, headline.json."""
+    out = Path(out)
     parts = {}
     for i, (name, fn) in enumerate((("glass", glass_part), ("registration", registration_part), ("superresolution", superresolution_part))):
-        parts[name] = fn(size)
+        part = out / "parts" / f"{name}.nc"  # resumable: a finished part is not recomputed
+        if part.exists():
+            parts[name] = xr.load_dataset(part, engine="h5netcdf")
+        else:
+            parts[name] = fn(size)
+            save_dataset(parts[name], part)
         if progress:
             progress(name, i + 1, 3)
     merged = xr.merge([ds.rename({v: f"{name}_{v}" for v in ds.data_vars}).rename(
