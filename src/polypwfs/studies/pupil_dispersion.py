@@ -74,11 +74,20 @@ def double_pyramid_apex(glass_1: str, glass_2: str, apex_1: float, band: tuple[f
     return float(best.x * apex_1)
 
 
-def sensitivities(bp: BandedPyramid, maps: np.ndarray, kind: str, photon_fractions: np.ndarray | None = None) -> np.ndarray:
+def sensitivities(bp: BandedPyramid, maps: np.ndarray, kind: str, photon_fractions: np.ndarray | None = None,
+                  valid: np.ndarray | None = None) -> np.ndarray:
     """Sensitivity ``1 / sqrt(var N)`` [m^-1] of each mode for the joint reconstruction of the
-    bands of ``bp`` (module docstring of :mod:`pwfs_response`), shape (n_mode,)."""
+    bands of ``bp`` (module docstring of :mod:`pwfs_response`), shape (n_mode,).
+
+    ``valid`` (ny, nx) overrides the full-frame footprint, so that sensors are compared on the
+    same detector pixels (a footprint grows with the images' spread by its partly lit edge
+    pixels, which carry signal: +0.5% of sensitivity for 0.001 px of spread)."""
     ref = bp.frames(np.zeros((1,) + maps.shape[1:]))[0]  # (n_band, ny, nx)
     sig = PyramidSignal(bp.pyramid, ref, kind=kind)
+    if valid is not None and kind == "intensities":
+        sig.valid = valid
+        sig.reference = np.zeros(ref.shape[:-2] + (sig.n_signals,))
+        sig.reference = sig.compute(ref)
     im = bp.interaction(maps, AMPLITUDE, sig)  # (n_band, n_signal, n_mode)
     n_band = ref.shape[0]
     fr = np.full(n_band, 1.0 / n_band) if photon_fractions is None else photon_fractions
@@ -128,12 +137,13 @@ def glass_part(size: str = "ci") -> xr.Dataset:
     sens = np.zeros((len(glasses), len(detectors), basis.n_modes))
     spread = np.zeros(len(glasses))
     relative = np.zeros(len(glasses))
-    for i, kw in enumerate(glasses.values()):
-        pyr = _pyramid(pupil, wl, s["n_pixels"], glass_reference_wavelength=1.3e-6, **kw)
+    pyramids = [_pyramid(pupil, wl, s["n_pixels"], glass_reference_wavelength=1.3e-6, **kw) for kw in glasses.values()]
+    common = np.logical_or.reduce([p.pupil_footprint() for p in pyramids])  # the same pixels for every glass
+    for i, pyr in enumerate(pyramids):
         spread[i] = np.ptp(pyr.image_offsets) * s["n_pixels"]
         relative[i] = np.ptp(pyr.image_offsets) / pyr.geometry.image_offset
         for j, (bi, w) in enumerate(detectors.values()):
-            sens[i, j] = sensitivities(BandedPyramid(pyr, bi, w), maps, "intensities")
+            sens[i, j] = sensitivities(BandedPyramid(pyr, bi, w), maps, "intensities", valid=common)
     return xr.Dataset(
         {
             "sensitivity": (("glass", "detector", "mode"), sens, {"units": "m^-1", "long_name": "1/sqrt(var N)"}),
