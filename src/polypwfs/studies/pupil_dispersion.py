@@ -81,7 +81,7 @@ def sensitivities(bp: BandedPyramid, maps: np.ndarray, kind: str, photon_fractio
 
     ``valid`` (ny, nx) overrides the full-frame footprint, so that sensors are compared on the
     same detector pixels (a footprint grows with the images' spread by its partly lit edge
-    pixels, which carry signal: +0.5% of sensitivity for 0.001 px of spread)."""
+    pixels, which carry signal: +0.4% of sensitivity for the double pyramid's 0.001 px of spread)."""
     ref = bp.frames(np.zeros((1,) + maps.shape[1:]))[0]  # (n_band, ny, nx)
     sig = PyramidSignal(bp.pyramid, ref, kind=kind)
     if valid is not None and kind == "intensities":
