@@ -20,6 +20,7 @@ from threadpoolctl import threadpool_limits
 from ..atmosphere.screens import Atmosphere
 from ..config import SystemConfig
 from ..control.integrator import ModalIntegrator
+from ..optics.adc import AtmosphericDispersion
 from ..optics.dm import DeformableMirror
 from ..optics.modes import ModalBasis, kl_basis
 from ..optics.psf import LongExposurePSF, radial_average, residual_psd_2d
@@ -28,7 +29,7 @@ from ..reconstruction.calibration import InteractionMatrix, push_pull, reconstru
 from ..reconstruction.polychromatic import combine, equal_weights
 from ..spectral.bands import resolve_bands
 from ..wfs.mkid import build_detector
-from ..wfs.pyramid import Pyramid
+from ..wfs.pyramid import Pyramid, pyramid_optics
 from ..wfs.sensor import PolychromaticPWFS, spectral_sampling
 from .telemetry import TelemetryRecorder
 
@@ -81,16 +82,18 @@ class AOSystem:
     rng: np.random.Generator
     seeds: dict = field(default_factory=dict)
     timings: dict = field(default_factory=dict)
+    dispersion: AtmosphericDispersion | None = None  # residual dispersion on the sensing path (config.adc)
 
     def reset(self, **changes) -> None:
         """Restart the loop from the same turbulence and noise: a fresh atmosphere from the
         recorded seed, zero DM, unit optical gains, equal weights, configured loop gains.
 
         ``changes`` are dotted config updates that need no rebuild (``atmosphere.r0``,
-        ``atmosphere.L0``, wind, ``control.gain``, ``optical_gain.*``), e.g. to sweep r0 on one
-        calibrated system.
+        ``atmosphere.L0``, wind, ``control.gain``, ``optical_gain.*``, ``adc.*``), e.g. to sweep
+        r0 or the zenith angle on one calibrated system. The ADC is reset to its configured
+        rotation.
         """
-        allowed = ("atmosphere.", "control.gain", "optical_gain.", "run.", "seed")
+        allowed = ("atmosphere.", "control.gain", "optical_gain.", "run.", "seed", "adc.")
         for key in changes:
             if not key.startswith(allowed):
                 raise ValueError(f"{key}: changing it needs a rebuild (use build(config))")
@@ -104,6 +107,11 @@ class AOSystem:
         self.integrator = ModalIntegrator(self.n_modes, cfg.control.gain, cfg.control.delay)
         self.optical_gains[...] = 1.0
         self.weights[...] = equal_weights(*self.weights.shape)
+        self.dispersion = AtmosphericDispersion.from_config(cfg.adc) if cfg.adc.enabled else None
+        if self.dispersion is not None:
+            self.dispersion.apply(self.sensor.pyramid, cfg.telescope.diameter)
+        else:
+            self.sensor.pyramid.set_psf_offsets(np.zeros((self.sensor.pyramid.n_wavelengths, 2)))
 
     @property
     def band_names(self) -> tuple[str, ...]:
@@ -157,6 +165,7 @@ def _build(config: SystemConfig, progress: Callable[[str, int, int], None] | Non
         pupil_separation=pyr_cfg.pupil_separation,
         field_stop=pyr_cfg.field_stop,
         precision=pyr_cfg.precision,
+        **pyramid_optics(pyr_cfg),
     )
     detector = build_detector(
         config.detector, bands, sampling.wavelengths, pyramid.detector_shape,
@@ -178,6 +187,10 @@ def _build(config: SystemConfig, progress: Callable[[str, int, int], None] | Non
     interaction = InteractionMatrix(matrix, sampling.band_names, sampling.band_wavelengths, config.control.calibration_amplitude)
     recon = reconstructors(matrix).astype(real)
     timings["calibration_s"] = _time.perf_counter() - t0
+    # on sky: each sensing wavelength's PSF moves by the ADC's residual dispersion (calibrated without)
+    dispersion = AtmosphericDispersion.from_config(config.adc) if config.adc.enabled else None
+    if dispersion is not None:
+        dispersion.apply(pyramid, tel.diameter)
 
     n_band, n_mode = len(bands), basis.n_modes
     integrator = ModalIntegrator(n_mode, config.control.gain, config.control.delay)
@@ -197,6 +210,7 @@ def _build(config: SystemConfig, progress: Callable[[str, int, int], None] | Non
         rng=np.random.default_rng(seeds["noise"]),
         seeds=seeds,
         timings=timings,
+        dispersion=dispersion,
     )
 
 
