@@ -96,7 +96,7 @@ __all__ = ["register", "run_with_progress", "fail"]
 def _study(app: typer.Typer) -> None:
     @app.command("study")
     def study_cmd(
-        name: str = typer.Argument(..., help="study name: band_loops, og_tracking"),
+        name: str = typer.Argument(..., help="study name: band_loops, og_tracking, og_band_edges, star_colour, ncpa, segment_phasing"),
         out: Path = typer.Option(Path("study-out"), "--out", help="output folder (re-running resumes it)"),
         size: str = typer.Option("full", "--size", help="full (the paper's system) or ci (the small demo system)"),
     ) -> None:

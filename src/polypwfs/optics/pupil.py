@@ -34,6 +34,7 @@ __all__ = [
     "circular_pupil",
     "keck_segment_centres",
     "keck_pupil",
+    "keck_segment_labels",
     "pupil_from_config",
 ]
 
@@ -223,6 +224,39 @@ def keck_pupil(
         return inside
 
     return _sample(aperture, resolution, grid_diameter, supersampling)
+
+
+def keck_segment_labels(
+    resolution: int,
+    grid_diameter: float = 10.0,
+    *,
+    segment_gap: float = 0.0,
+    pupil: np.ndarray | None = None,
+) -> np.ndarray:
+    """Index of the Keck segment each pixel belongs to, -1 where the pupil is closed.
+
+    A pixel belongs to the segment whose hexagon contains its centre (the nearest in hexagonal
+    distance, so a pixel centre on a seam goes to one of its two segments); segments are
+    numbered as :func:`keck_segment_centres`. Pixels where ``pupil`` (default
+    :func:`keck_pupil` with the same arguments) is zero get -1.
+
+    Returns
+    -------
+    ndarray of int, shape (resolution, resolution)
+    """
+    centres = keck_segment_centres(segment_gap)
+    dx = grid_diameter / resolution
+    x = centred_coordinates(resolution, dx)
+    xx, yy = np.meshgrid(x, x)  # axis 0 is y, axis 1 is x
+    normals = np.array([[np.cos(a), np.sin(a)] for a in np.deg2rad([0.0, 60.0, 120.0])])
+    rel_x = xx[None] - centres[:, 0, None, None]
+    rel_y = yy[None] - centres[:, 1, None, None]
+    hex_dist = np.max(np.abs(rel_x[..., None] * normals[:, 0] + rel_y[..., None] * normals[:, 1]), axis=-1)  # (36, N, N)
+    labels = np.argmin(hex_dist, axis=0)
+    inside = np.min(hex_dist, axis=0) <= np.sqrt(3.0) / 2.0 * KECK_SEGMENT_CIRCUMRADIUS + segment_gap / 2
+    if pupil is None:
+        pupil = keck_pupil(resolution, grid_diameter, segment_gap=segment_gap)
+    return np.where(inside & (pupil > 0), labels, -1)
 
 
 def pupil_from_config(telescope: TelescopeConfig) -> np.ndarray:

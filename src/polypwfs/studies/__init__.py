@@ -29,7 +29,7 @@ def register(name: str):
 
 def get_study(name: str) -> Callable:
     """A registered study by name (imports the study modules on first use)."""
-    from . import band_loops, og_band_edges, og_tracking  # noqa: F401  (registration side effect)
+    from . import band_loops, ncpa, og_band_edges, og_tracking, segment_phasing, star_colour  # noqa: F401  (registration side effect)
 
     if name not in STUDIES:
         raise ValueError(f"study: unknown study {name!r} (available: {', '.join(sorted(STUDIES))})")

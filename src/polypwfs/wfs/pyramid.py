@@ -365,13 +365,17 @@ class Pyramid:
             self._workspaces[n_batch] = ws
         return ws
 
-    def intensities(self, opd: np.ndarray) -> np.ndarray:
+    def intensities(self, opd: np.ndarray, static_opd: np.ndarray | None = None) -> np.ndarray:
         """Detector-plane intensities at every wavelength for one or several OPDs.
 
         Parameters
         ----------
         opd : ndarray, shape (n_res, n_res) or (n_batch, n_res, n_res)
-            Residual optical path difference [m].
+            Residual optical path difference [m], the same at every wavelength.
+        static_opd : ndarray, shape (n_wavelength, n_res, n_res), optional
+            A wavelength-dependent OPD of the sensor path added to ``opd`` at each wavelength
+            [m] (chromatic non-common-path aberrations, :mod:`polypwfs.optics.ncpa`): the field
+            at wavelength lambda is ``P exp(i 2 pi (OPD + static_opd[lambda]) / lambda)``.
 
         Returns
         -------
@@ -381,6 +385,9 @@ class Pyramid:
         opd = np.asarray(opd)
         single = opd.ndim == 2
         fields = self.pupil_fields(opd[None] if single else opd)
+        if static_opd is not None:
+            k = (2 * np.pi / self.wavelengths)[:, None, None]
+            fields *= np.exp(1j * k * np.asarray(static_opd)).astype(self._complex)
         out = self._propagate(fields)
         return out[0] if single else out
 

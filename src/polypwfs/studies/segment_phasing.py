@@ -1,0 +1,156 @@
+"""Segment phasing beyond +-lambda/2 on the Keck pupil (issue #10.6, paper Sec. 2).
+
+One segment of the 36-segment Keck pupil (ring 2) is pistoned from -3 to +3 um with the others
+phased; the PWFS (modulation 3 lambda/D at Z, one wavelength per band, ideal photon counter,
+no turbulence: a day-time or long-exposure phasing measurement) gives the band frames; the
+likelihood estimator of :mod:`polypwfs.phasing.estimator` returns the piston from H alone and
+from Z+Y+J+H. Noise-free curves show the wrap; photon-noise trials at small pistons give the
+error of each band set.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+
+from ..config import SystemConfig, load_preset
+from ..optical_gain.lut import sensor_reference_wavelength
+from ..optics.pupil import keck_pupil, keck_segment_labels
+from ..phasing.estimator import PistonEstimator, SegmentPistonModel, segment_piston_opd
+from ..spectral.bands import resolve_bands
+from ..spectral.photometry import photon_rate
+from ..wfs.mkid import IdealDetector
+from ..wfs.pyramid import Pyramid
+from ..wfs.sensor import PolychromaticPWFS, spectral_sampling
+from . import register
+from .products import run_study
+
+__all__ = ["keck_phasing_sensor", "analyse_segment_phasing", "segment_phasing"]
+
+BAND_SETS = {"H": ("H",), "ZYJH": ("Z", "Y", "J", "H")}
+SEGMENT = 8
+"""Scanned segment: the third of ring 2 (numbering of keck_segment_centres)."""
+
+
+def keck_phasing_sensor(config: SystemConfig, magnitude: float = 10.0) -> tuple[PolychromaticPWFS, np.ndarray]:
+    """The configuration's PWFS on the Keck pupil (grid ``telescope.diameter`` wide), an ideal
+    photon counter, photon rates of a ``magnitude`` (in ``source.magnitude_band``) star of
+    ``source.spectral_type``; returns the sensor and the segment labels (N, N)."""
+    tel, pyr, src = config.telescope, config.pyramid, config.source
+    pupil = keck_pupil(tel.resolution, tel.diameter)
+    labels = keck_segment_labels(tel.resolution, tel.diameter, pupil=pupil)
+    bands = resolve_bands(pyr.bands, colour_case=pyr.colour_case)
+    sampling = spectral_sampling(bands, pyr.wavelengths_per_band, src.spectral_type)
+    pyramid = Pyramid(
+        pupil, sampling.wavelengths, n_pixels=pyr.n_pixels, modulation=pyr.modulation,
+        modulation_wavelength=sensor_reference_wavelength(config), samples_per_pixel=pyr.samples_per_pixel,
+        pupil_separation=pyr.pupil_separation, field_stop=pyr.field_stop, precision="double",
+    )
+    detector = IdealDetector(bands, sampling.wavelengths, pyramid.detector_shape, photon_noise=True)
+    area = float(np.sum(pupil)) * tel.pixel_scale**2
+    rates = photon_rate(src.spectral_type, magnitude, src.magnitude_band, bands, collecting_area_m2=area, throughput=src.throughput)
+    return PolychromaticPWFS(pyramid, detector, sampling, rates, 1.0 / config.control.frame_rate), labels
+
+
+def _system(size: str) -> tuple[SystemConfig, int, int]:
+    """Configuration, number of scanned pistons, noise trials per small piston."""
+    base = load_preset("demo").updated(**{"telescope.diameter": 11.0, "telescope.pupil": "keck"})
+    if size == "ci":
+        return base.updated(**{"telescope.resolution": 88, "pyramid.n_pixels": 22}), 61, 20
+    return base.updated(**{"telescope.resolution": 176, "pyramid.n_pixels": 44}), 241, 100
+
+
+def analyse_segment_phasing(
+    config: SystemConfig, *, n_pistons: int, n_trials: int, magnitude: float = 10.0, seed: int = 3,
+    segment: int = SEGMENT, span: float = 3e-6, small: float = 0.3e-6,
+) -> tuple[xr.Dataset, dict]:
+    """Estimated vs true piston for each band set, noise-free and with photon noise."""
+    sensor, labels = keck_phasing_sensor(config, magnitude)
+    model = SegmentPistonModel.calibrate(sensor, labels, [segment])
+    estimators = {k: PistonEstimator(model, bands, reference_segment=segment) for k, bands in BAND_SETS.items()}
+    valid = sensor.signal.valid
+    n_seg = model.n_segments
+    true = np.linspace(-span, span, n_pistons)
+    pist = np.zeros((n_pistons, n_seg))
+    pist[:, segment] = true
+    frames = sensor.expected_frames(segment_piston_opd(labels, pist).astype(np.float32))[..., valid]  # (n_p, n_band, n_pix)
+    est = {k: np.array([e.estimate(f, [segment])[0] for f in frames]) for k, e in estimators.items()}
+
+    rng = np.random.default_rng(seed)
+    p_small = np.linspace(-small, small, 7)
+    pist = np.zeros((p_small.size, n_seg))
+    pist[:, segment] = p_small
+    mean_small = sensor.expected_frames(segment_piston_opd(labels, pist).astype(np.float32))[..., valid]
+    noisy = rng.poisson(np.broadcast_to(mean_small, (n_trials,) + mean_small.shape)).astype(float)
+    err_small = {
+        k: np.array([[e.estimate(noisy[t, i], [segment])[0] - p_small[i] for i in range(p_small.size)] for t in range(n_trials)])
+        for k, e in estimators.items()
+    }
+    tol = 0.05e-6
+    capture = {}
+    for k, e in est.items():
+        ok = np.abs(e - true) < tol
+        # the largest symmetric range around 0 where every scanned piston is recovered
+        radius = np.abs(true)
+        bad = radius[~ok]
+        capture[k] = float(bad.min() - (true[1] - true[0])) if bad.size else float(span)
+    headline = {
+        "segment": int(segment),
+        "magnitude": magnitude,
+        "band": config.source.magnitude_band,
+        "spectral_type": config.source.spectral_type,
+        "frame_rate_hz": float(config.control.frame_rate),
+        "window_um": {k: e.window * 1e6 for k, e in estimators.items()},
+        "alias_distance_um": {k: e.alias_distance * 1e6 for k, e in estimators.items()},
+        "capture_half_range_um": {k: v * 1e6 for k, v in capture.items()},
+        "noise_free_max_error_in_window_um": {
+            k: float(np.max(np.abs(est[k] - true)[np.abs(true) <= estimators[k].window]) * 1e6) for k in est
+        },
+        "small_piston_rms_error_nm": {k: float(np.sqrt(np.mean(v**2)) * 1e9) for k, v in err_small.items()},
+        "capture_tolerance_nm": tol * 1e9,
+        "n_trials": int(n_trials),
+    }
+    ds = xr.Dataset(
+        {
+            "estimate": (("band_set", "piston"), np.array([est[k] for k in BAND_SETS]), {"units": "m"}),
+            "small_piston_error": (("band_set", "trial", "small_piston"), np.array([err_small[k] for k in BAND_SETS]), {"units": "m"}),
+            "window": (("band_set",), np.array([estimators[k].window for k in BAND_SETS]), {"units": "m"}),
+        },
+        coords={"band_set": list(BAND_SETS), "piston": true, "small_piston": p_small, "trial": np.arange(n_trials)},
+        attrs={"study": "segment_phasing", "config": config.to_yaml(), "seed": seed, "segment": segment},
+    )
+    return ds, headline
+
+
+def plot_segment_phasing(ds: xr.Dataset):
+    """Estimated vs true piston for each band set."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    p = ds["piston"].values * 1e6
+    axes[0].plot(p, p, "k-", lw=0.6, label="truth")
+    for k in ds["band_set"].values:
+        axes[0].plot(p, ds["estimate"].sel(band_set=k) * 1e6, ".-", ms=3, lw=0.8, label=k)
+    axes[0].set_xlabel("true piston [um]")
+    axes[0].set_ylabel("estimated piston [um]")
+    axes[0].legend()
+    for k in ds["band_set"].values:
+        e = ds["small_piston_error"].sel(band_set=k)
+        axes[1].plot(ds["small_piston"] * 1e9, np.sqrt((e**2).mean("trial")) * 1e9, "o-", label=k)
+    axes[1].set_xlabel("true piston [nm]")
+    axes[1].set_ylabel("rms error, photon noise [nm]")
+    axes[1].legend()
+    fig.tight_layout()
+    return fig
+
+
+@register("segment_phasing")
+def segment_phasing(out: str | Path, *, size: str = "full", progress=None) -> dict:
+    """Segment phasing study: writes results.nc, figure.png and headline.json into ``out``."""
+    cfg, n_p, n_t = _system(size)
+    return run_study(out, "segment_phasing", lambda: analyse_segment_phasing(cfg, n_pistons=n_p, n_trials=n_t), plot_segment_phasing, progress)
