@@ -9,7 +9,7 @@ from polypwfs.studies.segment_phasing import SEGMENT, _system, keck_phasing_sens
 
 @pytest.fixture(scope="module")
 def phasing():
-    cfg, _, _ = _system("ci")
+    cfg = _system("ci")[0]
     sensor, labels = keck_phasing_sensor(cfg)
     model = SegmentPistonModel.calibrate(sensor, labels, [SEGMENT])
     return sensor, labels, model
@@ -60,3 +60,22 @@ def test_four_bands_are_no_noisier_than_h_at_small_pistons(phasing):
         e = PistonEstimator(model, bands, reference_segment=SEGMENT)
         err[len(bands)] = np.sqrt(np.mean([(e.estimate(f, [SEGMENT])[0] - 0.1e-6) ** 2 for f in noisy]))
     assert err[4] < err[1]
+
+
+def test_several_segments_with_refinement():
+    # segments 8 and 3 are neighbours (1.559 m apart, polypwfs.optics.pupil.keck_segment_centres);
+    # 20 and 30 are far from both
+    cfg = _system("ci")[0]
+    sensor, labels = keck_phasing_sensor(cfg)
+    segs = np.array([8, 3, 20, 30])
+    model = SegmentPistonModel.calibrate(sensor, labels, segs)
+    est = PistonEstimator(model, ["Z", "Y", "J", "H"], reference_segment=8)
+    p = np.zeros(36)
+    p[segs] = np.random.default_rng(1).uniform(-2e-6, 2e-6, segs.size)
+    frames = sensor.expected_frames(segment_piston_opd(labels, p).astype(np.float32))[:, sensor.signal.valid]
+    coarse = est.estimate(frames, segs)
+    # separable model: right lobe everywhere (no alias: errors far below the 5 um alias distance),
+    # tens of nm on the neighbours from the neglected cross terms
+    assert np.all(np.abs(coarse - p[segs]) < 0.3e-6)
+    fine = est.refine(sensor, labels, frames, coarse, segs)
+    assert np.all(np.abs(fine - p[segs]) < 1e-9)

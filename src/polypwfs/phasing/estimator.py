@@ -38,7 +38,10 @@ sensitivity.)
 
 Several segments. The model is separable up to the cross terms between segments (which live on
 the shared seams); :meth:`PistonEstimator.estimate` fits the segments one after the other on the
-frames minus the other segments' current models, for a few sweeps.
+frames minus the other segments' current models, for a few sweeps. That resolves the ambiguity
+(the estimate lands in the right lobe) but neighbouring segments keep errors of tens of nm from
+the neglected cross terms; :meth:`PistonEstimator.refine` removes them with Gauss-Newton steps on
+the exact forward model (the sensor itself), the Jacobian by finite differences.
 """
 
 from __future__ import annotations
@@ -226,4 +229,64 @@ class PistonEstimator:
                 rest = data - (contrib.sum(axis=0) - contrib[n])
                 p[n] = self._fit_one(int(j), rest)
                 contrib[n] = self.model.frames(int(j), np.array([p[n]]), self.bands)[0]
+        return p
+
+    def refine(self, sensor, labels: np.ndarray, frames: np.ndarray, pistons: np.ndarray, segments: np.ndarray,
+               *, iterations: int = 4, step: float = 5e-9) -> np.ndarray:
+        """Gauss-Newton refinement of several segments' pistons on the exact sensor model.
+
+        Minimises the same chi2 as :meth:`estimate` with the frames of ``sensor`` (every
+        segment's piston at once, cross terms included); each iteration costs
+        ``n_segment_sel + 1`` propagations. A step that raises chi2 is halved (up to 4 times).
+
+        Parameters
+        ----------
+        sensor : PolychromaticPWFS
+            The calibrated sensor (noise-free frames are its model).
+        labels : ndarray of int, shape (N, N)
+        frames : ndarray, shape (n_band, n_pixel)
+            Measured frames on the footprint [counts].
+        pistons : ndarray, shape (n_segment_sel,)
+            Starting point [m], e.g. from :meth:`estimate`.
+        segments : array of int
+        iterations : int
+        step : float
+            Finite-difference step [m].
+
+        Returns
+        -------
+        ndarray, shape (n_segment_sel,) [m]
+        """
+        segments = np.atleast_1d(segments)
+        valid = sensor.signal.valid
+        data = np.asarray(frames, dtype=float)[self.bands]
+        w = 1.0 / self.variance
+
+        def model(p_sel: np.ndarray) -> np.ndarray:
+            """Frames (n_batch, n_band_sel, n_pix) for a batch of piston vectors (n_batch, n_sel)."""
+            full = np.zeros((p_sel.shape[0], self.model.n_segments))
+            full[:, segments] = p_sel
+            f = sensor.expected_frames(segment_piston_opd(labels, full).astype(np.float32))
+            return f[:, self.bands][..., valid]
+
+        def chi2(f: np.ndarray) -> float:
+            return float(np.sum((f - data) ** 2 * w))
+
+        p = np.asarray(pistons, dtype=float).copy()
+        for _ in range(iterations):
+            batch = np.vstack([p, p + step * np.eye(p.size)])
+            f = model(batch)
+            jac = ((f[1:] - f[0]) / step).reshape(p.size, -1)  # (n_sel, n_obs)
+            r = (data - f[0]).ravel()
+            sw = w.ravel()
+            delta = np.linalg.lstsq((jac * sw) @ jac.T, (jac * sw) @ r, rcond=None)[0]
+            base = chi2(f[0])
+            for _half in range(5):
+                trial = p + delta
+                if chi2(model(trial[None])[0]) < base:
+                    p = trial
+                    break
+                delta = delta / 2
+            else:
+                break
         return p

@@ -229,7 +229,8 @@ def plot_ncpa(ds: xr.Dataset):
     ax.set_ylabel("science-path static error [nm rms]")
     ax = axes[1]
     ax.plot(ds["mode"], ds["over_application"], "o", ms=3, label="measured (loop null)")
-    ax.plot(ds["mode"], ds["over_application_predicted"], "-", lw=1, label="1 / OG (true OG)")
+    has_ncpa = np.abs(ds["ncpa"]).max("band") > 0.05 * float(np.abs(ds["ncpa"]).max())
+    ax.plot(ds["mode"], ds["over_application_predicted"].where(has_ncpa), "-", lw=1, label="1 / OG (true OG)")
     ax.set_xlabel("KL mode")
     ax.set_ylabel("NCPA correction applied / needed")
     ax.legend(fontsize=7)

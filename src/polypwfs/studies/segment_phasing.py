@@ -5,7 +5,8 @@ phased; the PWFS (modulation 3 lambda/D at Z, one wavelength per band, ideal pho
 no turbulence: a day-time or long-exposure phasing measurement) gives the band frames; the
 likelihood estimator of :mod:`polypwfs.phasing.estimator` returns the piston from H alone and
 from Z+Y+J+H. Noise-free curves show the wrap; photon-noise trials at small pistons give the
-error of each band set.
+error of each band set; noise-free trials with four segments pistoned together (two of them
+neighbours) check the separable fit and its refinement on the exact sensor model.
 """
 
 from __future__ import annotations
@@ -54,21 +55,28 @@ def keck_phasing_sensor(config: SystemConfig, magnitude: float = 10.0) -> tuple[
     return PolychromaticPWFS(pyramid, detector, sampling, rates, 1.0 / config.control.frame_rate), labels
 
 
-def _system(size: str) -> tuple[SystemConfig, int, int]:
-    """Configuration, number of scanned pistons, noise trials per small piston."""
+MULTI_SEGMENTS = (8, 3, 20, 30)
+"""Segments pistoned together in the several-segment trials: 8 and 3 are neighbours."""
+
+
+def _system(size: str) -> tuple[SystemConfig, int, int, int]:
+    """Configuration, scanned pistons, noise trials per small piston, several-segment trials."""
     base = load_preset("demo").updated(**{"telescope.diameter": 11.0, "telescope.pupil": "keck"})
     if size == "ci":
-        return base.updated(**{"telescope.resolution": 88, "pyramid.n_pixels": 22}), 61, 20
-    return base.updated(**{"telescope.resolution": 176, "pyramid.n_pixels": 44}), 241, 100
+        return base.updated(**{"telescope.resolution": 88, "pyramid.n_pixels": 22}), 61, 20, 2
+    return base.updated(**{"telescope.resolution": 176, "pyramid.n_pixels": 44}), 241, 100, 10
 
 
 def analyse_segment_phasing(
-    config: SystemConfig, *, n_pistons: int, n_trials: int, magnitude: float = 10.0, seed: int = 3,
+    config: SystemConfig, *, n_pistons: int, n_trials: int, n_multi: int = 0, magnitude: float = 10.0, seed: int = 3,
     segment: int = SEGMENT, span: float = 3e-6, small: float = 0.3e-6,
 ) -> tuple[xr.Dataset, dict]:
-    """Estimated vs true piston for each band set, noise-free and with photon noise."""
+    """Estimated vs true piston for each band set, noise-free and with photon noise; then
+    ``n_multi`` noise-free trials with :data:`MULTI_SEGMENTS` pistoned together uniformly in
+    +-2 um (four bands: separable fit, then :meth:`PistonEstimator.refine`)."""
     sensor, labels = keck_phasing_sensor(config, magnitude)
-    model = SegmentPistonModel.calibrate(sensor, labels, [segment])
+    multi = np.array(sorted(set(MULTI_SEGMENTS) | {segment})) if n_multi else np.array([segment])
+    model = SegmentPistonModel.calibrate(sensor, labels, multi)
     estimators = {k: PistonEstimator(model, bands, reference_segment=segment) for k, bands in BAND_SETS.items()}
     valid = sensor.signal.valid
     n_seg = model.n_segments
@@ -88,6 +96,15 @@ def analyse_segment_phasing(
         k: np.array([[e.estimate(noisy[t, i], [segment])[0] - p_small[i] for i in range(p_small.size)] for t in range(n_trials)])
         for k, e in estimators.items()
     }
+    multi_err = np.zeros((2, n_multi, multi.size))  # (separable, refined)
+    four = estimators["ZYJH"]
+    for t in range(n_multi):
+        p = np.zeros(n_seg)
+        p[multi] = rng.uniform(-2e-6, 2e-6, multi.size)
+        f = sensor.expected_frames(segment_piston_opd(labels, p).astype(np.float32))[:, valid]
+        coarse = four.estimate(f, multi)
+        multi_err[0, t] = coarse - p[multi]
+        multi_err[1, t] = four.refine(sensor, labels, f, coarse, multi) - p[multi]
     tol = 0.05e-6
     capture = {}
     for k, e in est.items():
@@ -110,6 +127,11 @@ def analyse_segment_phasing(
         },
         "small_piston_rms_error_nm": {k: float(np.sqrt(np.mean(v**2)) * 1e9) for k, v in err_small.items()},
         "capture_tolerance_nm": tol * 1e9,
+        "several_segments": [int(j) for j in multi] if n_multi else [],
+        "several_segments_max_error_nm": {
+            "separable": float(np.abs(multi_err[0]).max() * 1e9) if n_multi else float("nan"),
+            "refined": float(np.abs(multi_err[1]).max() * 1e9) if n_multi else float("nan"),
+        },
         "n_trials": int(n_trials),
     }
     ds = xr.Dataset(
@@ -117,8 +139,12 @@ def analyse_segment_phasing(
             "estimate": (("band_set", "piston"), np.array([est[k] for k in BAND_SETS]), {"units": "m"}),
             "small_piston_error": (("band_set", "trial", "small_piston"), np.array([err_small[k] for k in BAND_SETS]), {"units": "m"}),
             "window": (("band_set",), np.array([estimators[k].window for k in BAND_SETS]), {"units": "m"}),
+            "several_segments_error": (("fit", "multi_trial", "multi_segment"), multi_err, {"units": "m"}),
         },
-        coords={"band_set": list(BAND_SETS), "piston": true, "small_piston": p_small, "trial": np.arange(n_trials)},
+        coords={
+            "band_set": list(BAND_SETS), "piston": true, "small_piston": p_small, "trial": np.arange(n_trials),
+            "fit": ["separable", "refined"], "multi_trial": np.arange(n_multi), "multi_segment": multi,
+        },
         attrs={"study": "segment_phasing", "config": config.to_yaml(), "seed": seed, "segment": segment},
     )
     return ds, headline
@@ -152,5 +178,9 @@ def plot_segment_phasing(ds: xr.Dataset):
 @register("segment_phasing")
 def segment_phasing(out: str | Path, *, size: str = "full", progress=None) -> dict:
     """Segment phasing study: writes results.nc, figure.png and headline.json into ``out``."""
-    cfg, n_p, n_t = _system(size)
-    return run_study(out, "segment_phasing", lambda: analyse_segment_phasing(cfg, n_pistons=n_p, n_trials=n_t), plot_segment_phasing, progress)
+    cfg, n_p, n_t, n_m = _system(size)
+
+    def analyse():
+        return analyse_segment_phasing(cfg, n_pistons=n_p, n_trials=n_t, n_multi=n_m)
+
+    return run_study(out, "segment_phasing", analyse, plot_segment_phasing, progress)
