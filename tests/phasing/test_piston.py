@@ -79,3 +79,13 @@ def test_several_segments_with_refinement():
     assert np.all(np.abs(coarse - p[segs]) < 0.3e-6)
     fine = est.refine(sensor, labels, frames, coarse, segs)
     assert np.all(np.abs(fine - p[segs]) < 1e-9)
+
+
+def test_bad_inputs_name_the_field(phasing):
+    sensor, labels, model = phasing
+    with pytest.raises(ValueError, match="labels"):
+        SegmentPistonModel.calibrate(sensor, labels[:-1], [SEGMENT])
+    with pytest.raises(ValueError, match="segments"):
+        SegmentPistonModel.calibrate(sensor, labels, [36])
+    with pytest.raises(ValueError, match="bands"):
+        PistonEstimator(model, ["K"])

@@ -45,6 +45,10 @@ def test_per_band_calibration_removes_the_bias(colour):
     # the residual is the colour shift inside one band: at least 20x smaller
     assert abs(h["polychromatic_gain_error_high_order"]) < abs(h["broadband_gain_error_high_order"]) / 20
     assert h["polychromatic_gain_error_max_abs"] < h["broadband_gain_error_max_abs"] / 20
+    # an MKID's energy resolution leaks neighbouring bands' photons in colour-dependent
+    # proportions: a larger residual than the ideal counter's, still 10x below the broadband
+    assert abs(h["polychromatic_gain_error_high_order"]) < abs(h["mkid_polychromatic_gain_error_high_order"])
+    assert abs(h["mkid_polychromatic_gain_error_high_order"]) < abs(h["broadband_gain_error_high_order"]) / 10
     # the bias grows monotonically with the colour difference (A0V ... M5V) for the broadband sensor
     hi = ds["radial_order"].values >= 8
     errs = (ds["gain_broadband"].sel(calibration="A0V").values[:, hi] - 1).mean(axis=1)

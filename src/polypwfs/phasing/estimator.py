@@ -112,8 +112,13 @@ class SegmentPistonModel:
         segments : array of int, optional
             Segments to calibrate (default all); others get zero response.
         """
+        labels = np.asarray(labels)
+        if labels.shape != sensor.pyramid.pupil.shape:
+            raise ValueError(f"labels: shape {labels.shape} must be the pupil grid's {sensor.pyramid.pupil.shape}")
         wl = np.asarray(sensor.sampling.wavelengths, dtype=float)
         n_seg = int(labels.max()) + 1
+        if segments is not None and (np.min(segments) < 0 or np.max(segments) >= n_seg):
+            raise ValueError(f"segments: indices must be in [0, {n_seg - 1}], got {list(np.atleast_1d(segments))}")
         segments = np.arange(n_seg) if segments is None else np.asarray(segments, dtype=int)
         n_p = 4 * wl.size + 2 if n_pistons is None else int(n_pistons)
         p = wl.max() * (np.arange(1, n_p + 1) / (n_p + 1))  # (n_p,)

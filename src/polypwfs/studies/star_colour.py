@@ -20,7 +20,9 @@ achromatic, per metre ~ 1/lambda), ``beta ~= 0`` well inside it (a slope sensor,
 OPD). A redder star (longer effective wavelength) is under-read at high order.
 
 The polychromatic sensor calibrates each colour band separately; the residual bias is then the
-shift of the effective wavelength *inside* each band, an order of magnitude smaller.
+shift of the effective wavelength *inside* each band, an order of magnitude smaller. With an
+MKID (MEC energy resolution) a band also collects the neighbouring bands' leaked photons, in a
+proportion that depends on the star's colour; that is computed too (``gain_poly_mkid``).
 
 Everything here is computed from the per-wavelength intensities of one pyramid (the engine's
 batched propagation), mixed into band frames with the photon weights of each spectral type
@@ -35,12 +37,13 @@ from typing import Sequence
 import numpy as np
 import xarray as xr
 
-from ..config import SystemConfig, load_preset
+from ..config import DetectorConfig, SystemConfig, load_preset
 from ..optical_gain.convolutional import optical_gain
 from ..optical_gain.lut import sensor_reference_wavelength
 from ..reconstruction.calibration import reconstructors
 from ..spectral.bands import resolve_bands
 from ..spectral.photometry import photon_rate, subwavelength_weights
+from ..wfs.mkid import MKIDArray
 from ..wfs.pyramid import Pyramid, PyramidSignal
 from . import register
 from .products import run_study
@@ -197,7 +200,8 @@ def analyse_star_colour(
     -------
     dataset : xr.Dataset
         ``gain_broadband (calibration, observation, mode)``, ``gain_band (calibration,
-        observation, band, mode)``, ``gain_poly (calibration, observation, mode)``,
+        observation, band, mode)``, ``gain_poly (calibration, observation, mode)``, ``gain_poly_mkid`` (the same through the
+        MEC MKID's band assignment),
         ``gain_predicted (calibration, observation, mode)`` (power-law expectation),
         ``beta (mode)``, ``effective_wavelength (spectral_type)`` [m], ``radial_order (mode)``.
     headline : dict
@@ -221,10 +225,16 @@ def analyse_star_colour(
         field_stop=pyr.field_stop, precision="double",
     )
     n_type, n_band, n_wl = len(spectral_types), len(bands), wl.size
-    in_band = band_index[None, :] == np.arange(n_band)[:, None]  # (n_band, n_wl)
+    in_band = (band_index[None, :] == np.arange(n_band)[:, None]).astype(float)  # (n_band, n_wl)
+    # an MKID's band assignment (QE and the leakage of its energy resolution, MEC parameters):
+    # a photon of wavelength lambda counts in band b with probability M[b, lambda]
+    mkid = MKIDArray.from_config(
+        DetectorConfig(kind="mkid", preset="mec", photon_noise=False), bands, wl, pyramid.detector_shape, np.random.default_rng(0)
+    ).response_matrix  # (n_band, n_wl)
     mixing = np.concatenate([
         q,                                                           # broadband, per type
-        (q[:, None, :] * in_band[None]).reshape(-1, n_wl),           # per type and band
+        (q[:, None, :] * in_band[None]).reshape(-1, n_wl),           # ideal counter, per type and band
+        (q[:, None, :] * mkid[None]).reshape(-1, n_wl),              # MKID, per type and band
         np.eye(n_wl),                                                # monochromatic
     ])
     try:
@@ -233,11 +243,13 @@ def analyse_star_colour(
         pyramid.close()
     im_broad = im[:n_type]  # (n_type, n_sig, n_mode)
     im_band = im[n_type : n_type + n_type * n_band].reshape((n_type, n_band) + im.shape[1:])
-    im_mono = im[n_type + n_type * n_band :]
+    im_mkid = im[n_type + n_type * n_band : n_type + 2 * n_type * n_band].reshape((n_type, n_band) + im.shape[1:])
+    im_mono = im[n_type + 2 * n_type * n_band :]
 
     g_broad = colour_gains(im_broad)  # (cal, obs, mode)
     g_band = colour_gains(im_band)  # (cal, obs, band, mode)
     g_poly = g_band.mean(axis=2)  # equal weights, no OG compensation: c_poly = mean_b c_b
+    g_mkid = colour_gains(im_mkid).mean(axis=2)
     # least-squares reconstructors too: the gain the loop sees is diag(R_cal IM_obs)
     r_broad = reconstructors(im_broad)
     g_broad_lsq = np.einsum("cms,osm->com", r_broad, im_broad)
@@ -264,6 +276,8 @@ def analyse_star_colour(
         "beta_low_order": float(beta[radial <= 2].mean()),
         "polychromatic_gain_error_high_order": float(err(g_poly)[high].mean()),
         "polychromatic_gain_error_max_abs": float(np.abs(err(g_poly)).max()),
+        "mkid_polychromatic_gain_error_high_order": float(err(g_mkid)[high].mean()),
+        "mkid_polychromatic_gain_error_max_abs": float(np.abs(err(g_mkid)).max()),
         "per_band_gain_error_max_abs": {b.name: float(np.abs(err(g_band)[k]).max()) for k, b in enumerate(bands)},
         "n_modes": int(basis.n_modes),
         "high_order_modes": int(high.sum()),
@@ -279,6 +293,7 @@ def analyse_star_colour(
             "gain_broadband_lsq": (("calibration", "observation", "mode"), g_broad_lsq),
             "gain_band": (("calibration", "observation", "band", "mode"), g_band),
             "gain_poly": (("calibration", "observation", "mode"), g_poly),
+            "gain_poly_mkid": (("calibration", "observation", "mode"), g_mkid),
             "gain_predicted": (("calibration", "observation", "mode"), g_pred),
             "beta": (("mode",), beta),
             "radial_order": (("mode",), radial),
