@@ -322,6 +322,8 @@ def plot_star_colour(ds: xr.Dataset):
         c = cmap(k / max(len(types) - 1, 1))
         axes[0].plot(ds["mode"], ds["gain_broadband"].sel(calibration=cal, observation=t) - 1, color=c, label=t)
         axes[1].plot(ds["mode"], ds["gain_poly"].sel(calibration=cal, observation=t) - 1, color=c, label=t)
+    axes[1].plot(ds["mode"], ds["gain_poly_mkid"].sel(calibration=cal, observation=types[-1]) - 1, "k--", lw=1, label=f"{types[-1]}: MKID (MEC)")
+    axes[1].legend(fontsize=7)
     axes[0].plot(ds["mode"], ds["gain_predicted"].sel(calibration=cal, observation=types[-1]) - 1, "k--", lw=1, label=f"{types[-1]}: power law")
     axes[0].set_title(f"single broadband band, calibrated on {cal}")
     axes[1].set_title(f"per-band calibration ({', '.join(ds['band'].values)})")
