@@ -22,7 +22,7 @@ from ..config import SystemConfig
 from ..control.integrator import ModalIntegrator
 from ..optics.dm import DeformableMirror
 from ..optics.modes import ModalBasis, kl_basis
-from ..optics.psf import LongExposurePSF, residual_psd
+from ..optics.psf import LongExposurePSF, radial_average, residual_psd_2d
 from ..optics.pupil import pupil_from_config
 from ..reconstruction.calibration import InteractionMatrix, push_pull, reconstructors
 from ..reconstruction.polychromatic import combine, equal_weights
@@ -237,7 +237,11 @@ class ClosedLoop:
         self.settle = min(int(round(cfg.run.settle_time * cfg.control.frame_rate)), self.n_frames - 1)
         basis = system.basis
         self._real = system.reconstructor.dtype
-        self._modes = basis.modes.astype(self._real)  # (n_pupil_px, n_mode)
+        # the modes are DM shapes, modes = F @ to_commands with F the sparse influence matrix:
+        # the DM OPD as two small products moves 15x fewer bytes than the dense (n_pupil_px,
+        # n_mode) one (0.6 ms instead of 9 ms per frame at the paper configuration)
+        self._to_commands = basis.to_commands.astype(self._real)  # (n_act, n_mode)
+        self._influence = system.dm.influence.astype(self._real)  # (n_pupil_px, n_act), sparse
         self._idx = basis.pupil_indices
         self._w_pupil = basis.weights / basis.weights.sum()
         self._lam_k = cfg.run.metric_wavelength
@@ -260,7 +264,7 @@ class ClosedLoop:
             system.atmosphere.advance(self.dt)
         system.atmosphere.opd(out=self.residual)
         flat = self.residual.reshape(-1)
-        flat[self._idx] -= self._modes @ self.command.astype(self._real)
+        flat[self._idx] -= self._influence @ (self._to_commands @ self.command.astype(self._real))
         r = flat[self._idx]
         mean = float(self._w_pupil @ r)
         rms = float(np.sqrt(max(self._w_pupil @ (r * r) - mean * mean, 0.0)))
@@ -274,8 +278,9 @@ class ClosedLoop:
         self.recorder.record(c_band, c_poly, self.command, rms, strehl, photons)
         if t >= self.settle and (t - self.settle) % cfg.run.psf_every == 0:
             self.psf.add(self.residual)
-            self._psd_freq, p = residual_psd(self.residual, system.pupil, cfg.telescope.pixel_scale)
-            self._psd_sum = p if self._psd_sum is None else self._psd_sum + p
+            # 2-D periodograms summed, radially averaged once in result() (the average is linear)
+            self._psd_freq, p = residual_psd_2d(self.residual, system.pupil, cfg.telescope.pixel_scale)
+            self._psd_sum = p if self._psd_sum is None else np.add(self._psd_sum, p, out=self._psd_sum)
             self._psd_count += 1
         self.command = system.integrator.step(c_poly).copy()
         self.t += 1
@@ -301,13 +306,16 @@ class ClosedLoop:
             **{k: float(v) for k, v in system.timings.items()},
         }
         telemetry = rec.to_dataset(attrs={"config": cfg.to_yaml(), "seed": int(cfg.seed), "name": cfg.name})
+        psd_frequency = psd = None
+        if self._psd_sum is not None:
+            psd_frequency, psd = radial_average(self._psd_freq, self._psd_sum / self._psd_count)
         return LoopResult(
             telemetry=telemetry,
             summary=summary,
             psf=self.psf.mean(),
             psf_sampling=1.0 / cfg.run.psf_oversampling,
-            psd_frequency=self._psd_freq,
-            psd=self._psd_sum / max(self._psd_count, 1) if self._psd_sum is not None else None,
+            psd_frequency=psd_frequency,
+            psd=psd,
             frames=np.array(system.sensor.last_frames),
         )
 
