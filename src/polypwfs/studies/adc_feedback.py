@@ -33,7 +33,7 @@ from ..control.adc_feedback import ADCFeedback, calibrate_rotation_response, chr
 from ..optics.adc import LAMBDA_Z_OVER_D_MAS, MAS
 from ..simulation.loop import BLAS_THREADS, ClosedLoop, build
 from . import register
-from .outputs import write_study
+from .products import write_products
 
 __all__ = ["adc_feedback", "feedback_run", "study_config", "GOAL_LAMBDA_Z_OVER_D"]
 
@@ -186,4 +186,4 @@ def adc_feedback(out: str | Path, *, size: str = "full", progress=None) -> dict:
     head["telescope_diameter_m"] = cfg.telescope.diameter
     head["source"] = f"{cfg.source.spectral_type} H = {cfg.source.magnitude:g}, photon noise"
     merged = xr.concat([ds.expand_dims(run=[k]) for k, ds in runs.items()], dim="run", join="outer", combine_attrs="drop_conflicts")
-    return write_study(out, merged, head, _figure(runs))
+    return write_products(out, merged, head, _figure(runs))

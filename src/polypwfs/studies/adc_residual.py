@@ -18,7 +18,7 @@ import xarray as xr
 
 from ..optics.adc import ADC, LAMBDA_Z_OVER_D_MAS, MAS, Air
 from . import register
-from .outputs import write_study
+from .products import write_products
 
 __all__ = ["adc_residual", "residual_table", "headline", "CASES"]
 
@@ -123,4 +123,4 @@ def adc_residual(out: str | Path, *, size: str = "full", progress=None) -> dict:
     ds = residual_table(zenith, 101 if size == "full" else 51)
     if progress:
         progress("adc_residual", 1, 1)
-    return write_study(out, ds, headline(ds), _figure(ds))
+    return write_products(out, ds, headline(ds), _figure(ds))

@@ -24,7 +24,7 @@ import xarray as xr
 from ..spectral.bands import get_band
 from ..wfs.pyramid import PyramidSignal
 from . import register
-from .outputs import write_study
+from .products import write_products
 from .pupil_dispersion import AMPLITUDE, _pyramid, _setup
 from .pwfs_response import BandedPyramid, modal_noise, response_curve, signal_jacobian
 
@@ -129,4 +129,4 @@ def flattened_pyramid(out: str | Path, *, size: str = "full", progress=None) -> 
     ds = flattened_cases(size)
     if progress:
         progress("flattened_pyramid", 1, 1)
-    return write_study(out, ds, headline(ds), _figure(ds))
+    return write_products(out, ds, headline(ds), _figure(ds))

@@ -41,7 +41,7 @@ from ..spectral.bands import get_band
 from ..wfs.pyramid import Pyramid, PyramidSignal
 from . import register
 from ..io import save_dataset
-from .outputs import write_study
+from .products import write_products
 from .pwfs_response import BandedPyramid, modal_noise, signal_jacobian
 
 __all__ = ["pupil_dispersion", "sensitivities", "double_pyramid_apex", "glass_part", "registration_part", "headline",
@@ -314,4 +314,4 @@ def pupil_dispersion(out: str | Path, *, size: str = "full", progress=None) -> d
     merged = xr.merge([ds.rename({v: f"{name}_{v}" for v in ds.data_vars}).rename(
         {d: f"{name}_{d}" for d in ds.dims}) for name, ds in parts.items()], combine_attrs="drop")
     head = headline(parts["glass"], parts["registration"], parts["superresolution"])
-    return write_study(out, merged, head, _figure(parts["glass"], parts["registration"], parts["superresolution"]))
+    return write_products(out, merged, head, _figure(parts["glass"], parts["registration"], parts["superresolution"]))
