@@ -259,6 +259,11 @@ class OpticalGainConfig(_Section):
     r0_max: Length = Field(0.40, le=2.0)
     r0_points: int = Field(19, ge=2, le=200)
     optimise_weights: bool = True
+    source: Literal["tracker", "psf", "lut"] = Field("tracker", description="estimate of the compensated gains")
+    truth_frames: int = Field(200, ge=0, le=1_000_000, description="frames of the closed-loop PSF behind og_true (0: off)")
+    gain_min: float = Field(0.1, gt=0, le=1, description="lower clamp of the compensated optical gains")
+    gain_max: float = Field(1.5, ge=1, le=10, description="upper clamp of the compensated optical gains")
+    max_fit_residual: float = Field(0.3, gt=0, description="rms ratio residual above which an r0 fit is held")
 
     @model_validator(mode="after")
     def _check(self) -> "OpticalGainConfig":
@@ -266,8 +271,8 @@ class OpticalGainConfig(_Section):
             raise ValueError(
                 f"optical_gain.r0_min: {self.r0_min} m must be smaller than r0_max ({self.r0_max} m)"
             )
-        if self.compensation and not self.tracking:
-            raise ValueError("optical_gain.compensation: needs optical_gain.tracking = true")
+        if self.compensation and self.source == "tracker" and not self.tracking:
+            raise ValueError("optical_gain.compensation: source 'tracker' needs optical_gain.tracking = true")
         return self
 
 
@@ -321,13 +326,24 @@ class SystemConfig(_Section):
 
         field = "pyramid.colour_case" if p.colour_case is not None else "pyramid.bands"
         try:
-            resolve_bands(p.bands, colour_case=p.colour_case)
+            n_band = len(resolve_bands(p.bands, colour_case=p.colour_case))
         except ValueError as exc:
             msg = str(exc)
             if not msg.startswith("pyramid."):
                 head, _, rest = msg.partition(": ")
                 msg = f"{field}: {rest if rest and ' ' not in head else msg}"
             raise ValueError(msg) from None
+        og = self.optical_gain
+        if og.tracking and n_band < 2:
+            raise ValueError(
+                f"optical_gain.tracking: needs at least 2 bands ({field} has {n_band}); a single-band "
+                "sensor compensates with optical_gain.source: psf or lut and tracking: false"
+            )
+        if og.source == "lut" and (og.compensation or og.tracking) and not og.r0_min <= self.atmosphere.r0 <= og.r0_max:
+            raise ValueError(
+                f"optical_gain.source: 'lut' needs atmosphere.r0 ({self.atmosphere.r0} m) inside "
+                f"[optical_gain.r0_min, r0_max] = [{og.r0_min}, {og.r0_max}] m"
+            )
         return self
 
     # ------------------------------------------------------------------ helpers

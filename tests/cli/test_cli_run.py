@@ -55,7 +55,10 @@ def test_track_on_recorded_telemetry(small_run, tmp_path):
     c = ds["c_band"].values.copy()
     c[::5] = np.nan
     ds["c_band"].values[:] = c
-    ds = ds.drop_vars(["photons"])
+    # a noise-free run records no photon counts (its frames are expected counts at a nominal
+    # rate), and a zero noise variance
+    assert "photons" not in ds and float(np.abs(ds["noise_variance"]).max()) == 0.0
+    ds = ds.drop_vars(["noise_variance"])
     bad = tmp_path / "instrument.nc"
     ds.to_netcdf(bad, engine="h5netcdf")
     result = runner.invoke(app, ["track", str(bad), "--json"])

@@ -10,6 +10,7 @@ from polypwfs.control.gains import (
     noise_propagation,
     noise_transfer,
     ntf_impulse_response,
+    optimise_gains_from_pseudo_open_loop,
     optimise_modal_gains,
     rejection_transfer,
     residual_variance,
@@ -162,3 +163,32 @@ def test_frozen_flow_psd():
     assert slope == pytest.approx(-17 / 3, abs=0.01)
     # higher orders are faster: the high-order mode keeps more of its power at high frequency
     assert psd[i2, 2] / var[2] > psd[i2, 1] / var[1]
+
+
+def test_noise_counted_once_from_a_measured_pseudo_open_loop():
+    """Step iv (docs/modal-gains.md): the pseudo-open-loop telemetry phi + n of a noisy loop
+    already holds the noise; optimising on its PSD without a separate noise term gives the
+    true Gendron & Lena optimum, adding p(g) sigma^2 again gives a gain that is too low."""
+    rng = np.random.default_rng(11)
+    a, noise_var, n = 0.99, 0.05, 80_000
+    phi = ar1_series(rng, n, a, 1.0)
+    noise = rng.standard_normal(n) * np.sqrt(noise_var)
+    f = np.linspace(0, FRAME_RATE / 2, 4001)
+    g_true, v_true = optimise_modal_gains(f, ar1_psd(f, a, 1.0)[:, None], noise_var, 2, FRAME_RATE)
+    # Parseval: the white floor 2 sigma^2 / f_s through |RTF|^2 integrates to sigma^2 (1 + p(g))
+    grid = np.array([0.1, 0.3, 0.6])
+    floor = np.full((f.size, 1), 2 * noise_var / FRAME_RATE)
+    np.testing.assert_allclose(
+        residual_variance(grid, f, floor, 0.0, 2, FRAME_RATE)[:, 0], noise_var * (1 + noise_propagation(grid, 2)), rtol=1e-3
+    )
+    # the measured pseudo-open loop of a closed loop at some gain: u_(t-d) + y_t = phi_t + n_t
+    pol = phi + noise
+    f_w, psd_w = temporal_psd(pol, FRAME_RATE, nperseg=2048)
+    g_once, _ = optimise_gains_from_pseudo_open_loop(f_w, psd_w, 2, FRAME_RATE)
+    g_twice, _ = optimise_modal_gains(f_w, psd_w, noise_var, 2, FRAME_RATE)
+    assert abs(g_once[0] - g_true[0]) < 0.03  # g_true = 0.318 (test above)
+    assert g_twice[0] < g_true[0] - 0.05
+    # and in the time domain the once-counted gain gives the lower residual
+    sim = simulate_loop(phi, noise, np.array([g_once[0], g_twice[0]]), 2)[2000:].var(axis=0)
+    assert sim[0] < sim[1]
+    assert sim[0] == pytest.approx(v_true[0], rel=0.03)

@@ -138,10 +138,19 @@ def track_command(
             _fail(f"--window: {window!r} is {n_window} frames; allowed 8 to {n_time} (the file's length)")
     noise = ds["noise_variance"].values if "noise_variance" in ds else None
     photons = ds["photons"].values if "photons" in ds else None
+    if noise is not None and noise.shape != (n_band, n_mode):
+        _fail(f"{telemetry}: noise_variance has shape {noise.shape}, expected (band, mode) = {(n_band, n_mode)}")
     if method == "tls" and noise is None and photons is None:
         _fail(
             f"{telemetry}: --method tls needs the noise variances: a noise_variance (band, mode) "
             "variable or per-band photon counts photons (time, band); neither is in the file"
+        )
+    noise_model = "noise_variance" if noise is not None else ("photons-only" if photons is not None else "none")
+    if method == "tls" and noise_model == "photons-only":
+        typer.echo(
+            f"warning: {telemetry}: no noise_variance (band, mode); the TLS delta falls back to "
+            "photons only (equal sensitivities in all bands), which biases the ratios",
+            err=True,
         )
     table = None
     if lut is not None:
@@ -149,11 +158,7 @@ def track_command(
             table = load_lut(lut)
         except (OSError, ValueError) as exc:
             _fail(f"--lut {lut}: {exc}")
-        lut_bands = [str(b) for b in table["band"].values]
-        if lut_bands != bands:
-            _fail(f"--lut {lut}: bands {lut_bands} do not match the telemetry's {bands}")
-        if table.sizes["mode"] < n_mode:
-            _fail(f"--lut {lut}: {table.sizes['mode']} modes, the telemetry has {n_mode}")
+        _check_lut_matches(lut, table, ds, bands, n_mode)
     tracker = OpticalGainTracker(
         n_band, n_mode, method=method,
         window=n_window, n_blocks=8 if n_window is None or n_window >= 16 else 2,
@@ -171,6 +176,7 @@ def track_command(
         "frames_used": int(tracker.frames_used),
         "frames_skipped": int(tracker.frames_skipped),
         "window_frames": n_window,
+        "noise_model": noise_model,
         "ratios": {b: [None if not np.isfinite(v) else float(v) for v in ratios[i]] for i, b in enumerate(bands)},
     }
     if table is not None:
@@ -187,6 +193,39 @@ def track_command(
         typer.echo(f"  {b}/{out['reference_band']} by radial order: {vals}{' ...' if len(out['ratios'][b]) > 12 else ''}")
     if table is not None:
         typer.echo(f"  r0 = {out['r0_m'] * 100:.2f} cm at 500 nm{' (at the edge of the LUT)' if out['r0_at_lut_edge'] else ''}")
+
+
+def _check_lut_matches(path: Path, table, ds, bands: list[str], n_mode: int) -> None:
+    """Refuse (one line, exit 2) a look-up table made for another system than the telemetry's.
+
+    Bands and mode count always; the configuration hash (telescope, pyramid, DM, L0:
+    :func:`~polypwfs.optical_gain.lut.config_key`) when the telemetry carries its ``config``.
+    """
+    from ..config import validate_config
+    from ..optical_gain.lut import config_key
+
+    import yaml
+
+    lut_bands = [str(b) for b in table["band"].values]
+    if lut_bands != bands:
+        _fail(f"--lut {path}: bands {lut_bands} do not match the telemetry's {bands}")
+    if table.sizes["mode"] < n_mode:
+        _fail(f"--lut {path}: {table.sizes['mode']} modes, the telemetry has {n_mode}")
+    text = ds.attrs.get("config")
+    if not text or "config_hash" not in table.attrs:
+        return
+    try:
+        cfg = validate_config(yaml.safe_load(text))
+    except (ConfigError, yaml.YAMLError):
+        return  # a configuration this version cannot read: bands and modes were checked
+    want, have = config_key(cfg), str(table.attrs["config_hash"])
+    if want != have:
+        _fail(
+            f"--lut {path}: made for another system (config hash {have}, the telemetry's is {want}: "
+            "telescope, pyramid, DM or L0 differ); rebuild it with polypwfs og-lut on the run's configuration"
+        )
+    if table.sizes["mode"] != n_mode:
+        _fail(f"--lut {path}: {table.sizes['mode']} modes, the telemetry has {n_mode}")
 
 
 def register(app: typer.Typer) -> None:

@@ -70,7 +70,7 @@ def register(app: typer.Typer) -> None:
             cfg = load_config(config)
         except ConfigError as exc:
             fail(str(exc))
-        system, result = run_with_progress(cfg)
+        system, result = run_with_progress(cfg, lut_cache=out / "cache")
         write_run(out, system, result, report=report)
         console.print(f"K-band Strehl {result.summary['strehl_k']:.3f}; wrote {out}/telemetry.nc, summary.json")
 

@@ -48,6 +48,7 @@ __all__ = [
     "noise_propagation",
     "residual_variance",
     "optimise_modal_gains",
+    "optimise_gains_from_pseudo_open_loop",
     "temporal_psd",
     "frozen_flow_modal_psd",
 ]
@@ -283,6 +284,46 @@ def optimise_modal_gains(
     rtf2 = np.abs(rejection_transfer(f, gains, delay, frame_rate)) ** 2  # (n_mode, n_f)
     best = np.einsum("mf,fm->m", rtf2 * _trapezoid_weights(f), psd) + noise_propagation(gains, delay) * noise
     return gains, best
+
+
+def optimise_gains_from_pseudo_open_loop(
+    freq: np.ndarray,
+    psd_pol: np.ndarray,
+    delay: int = 2,
+    frame_rate: float = 1.0,
+    n_grid: int = 200,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Optimal modal gains from the PSD of *measured* pseudo-open-loop coefficients.
+
+    The pseudo-open-loop coefficient ``c_pol,t = y_t + m_t = phi_t + n_t`` holds the
+    measurement noise ``n`` (white, variance ``sigma^2``), so its one-sided PSD is
+    ``PSD_phi + 2 sigma^2 / f_s``. Integrated against ``|RTF|^2`` the noise floor gives
+    ``sigma^2 sum_k r_k^2 = sigma^2 (1 + p(g))`` (``r = delta - h`` the RTF's impulse response,
+    ``h_0 = 0`` for ``d >= 1``; Parseval). Hence::
+
+        int |RTF|^2 PSD_pol df = int |RTF|^2 PSD_phi df + p(g) sigma^2 + sigma^2
+
+    is the Gendron & Lena cost of :func:`residual_variance` plus a constant: minimising it with
+    *no* separate noise term counts the noise exactly once, and needs no noise model. Adding
+    ``p(g) sigma^2`` to a noisy PSD (the former step iv) counts it twice and gives gains that
+    are too low at faint magnitudes (``docs/modal-gains.md``).
+
+    Parameters
+    ----------
+    freq : ndarray, shape (n_f,)  [Hz]
+    psd_pol : ndarray, shape (n_f, n_mode)  [unit^2 / Hz]
+        One-sided PSD of the measured pseudo-open-loop coefficients (:func:`temporal_psd`).
+    delay, frame_rate, n_grid
+        As in :func:`optimise_modal_gains`.
+
+    Returns
+    -------
+    gains : ndarray, shape (n_mode,)
+    variance : ndarray, shape (n_mode,)
+        ``int |RTF|^2 PSD_pol df`` at the optimum: the residual variance plus the noise
+        variance ``sigma^2`` of a measurement (the residual as the sensor sees it).
+    """
+    return optimise_modal_gains(freq, psd_pol, 0.0, delay=delay, frame_rate=frame_rate, n_grid=n_grid)
 
 
 def temporal_psd(

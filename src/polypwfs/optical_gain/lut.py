@@ -37,6 +37,7 @@ from __future__ import annotations
 import hashlib
 import json
 import time
+import warnings
 from pathlib import Path
 from typing import Callable, Iterable, Literal, Sequence
 
@@ -64,6 +65,7 @@ __all__ = [
     "load_or_build_lut",
     "lut_to_fits",
     "band_edge_rms",
+    "PSFGains",
 ]
 
 MODEL_VERSION = "1"
@@ -344,7 +346,7 @@ def load_or_build_lut(
 
     The file is ``cache_dir / f"og-lut-{key}.nc"`` with ``key = lut_key(config, r0, correction)``;
     a new table is written atomically (:func:`polypwfs.io.save_dataset`). A cached file whose
-    ``lut_key`` attribute does not match (or that cannot be read) is rebuilt.
+    ``lut_key`` attribute does not match (or that cannot be read) is rebuilt, with a warning.
     """
     r0 = _check_r0(r0)
     key = lut_key(config, r0, correction)
@@ -352,10 +354,13 @@ def load_or_build_lut(
     if path.exists():
         try:
             ds = load_lut(path)
-        except (OSError, ValueError):
+        except (OSError, ValueError) as exc:
+            warnings.warn(f"{path}: unreadable OG look-up table in the cache ({exc.__class__.__name__}); rebuilding it", stacklevel=2)
             ds = None
         if ds is not None and ds.attrs.get("lut_key") == key:
             return ds
+        if ds is not None:
+            warnings.warn(f"{path}: cached OG look-up table has key {ds.attrs.get('lut_key')!r}, expected {key!r}; rebuilding it", stacklevel=2)
     ds = build_lut(config, r0, basis=basis, correction=correction, progress=progress)
     save_dataset(ds, path)
     return ds
@@ -443,3 +448,71 @@ def band_edge_rms(
         attrs={"long_name": "rms over modes of g(centre) - g(edge)", "correction": correction},
         name="rms_og_error",
     )
+
+
+# --------------------------------------------------------------------------- closed-loop PSF
+class PSFGains:
+    """Optical gains from the closed-loop long-exposure PSF (the paper's "true" optical gains).
+
+    Paper Sec. 5.6: the optical gains of the single-band sensors are computed "with the
+    convolutional model from the PSF averaged over the last 200 frames of the loop". The
+    residual OPD of each frame is propagated to the pyramid tip at every *simulated*
+    wavelength (:meth:`accumulator`, a :class:`~polypwfs.optics.psf.LongExposurePSF` on the
+    convolutional model's focal grid); the gains of every sub-wavelength follow from the model
+    (:meth:`~polypwfs.optical_gain.convolutional.ConvolutionalPyramid.optical_gains`), and the
+    gain of a colour band is their mean weighted by the band's photon weights (star spectrum x
+    detector band response, :attr:`~polypwfs.wfs.sensor.SpectralSampling.weights`)::
+
+        g(band, i) = sum_k w_k g(lambda_k, i),   sum_k w_k = 1 over the band's wavelengths.
+
+    Parameters
+    ----------
+    config : SystemConfig
+    wavelengths : ndarray, shape (n_wavelength,)
+        Simulated wavelengths [m], increasing.
+    band_index : ndarray of int, shape (n_wavelength,)
+        Band of each wavelength.
+    weights : ndarray, shape (n_wavelength,)
+        Photon weight of each wavelength within its band (sums to 1 per band).
+    basis : ModalBasis
+        The loop's KL basis.
+    pupil : ndarray, shape (N, N)
+        Pupil transmission of the loop.
+    """
+
+    def __init__(self, config: SystemConfig, wavelengths, band_index, weights, *, basis: ModalBasis, pupil: np.ndarray) -> None:
+        self.config = config
+        self.pupil = np.asarray(pupil, float)
+        self.model = FittingErrorGains(config, np.asarray(wavelengths, float), basis=basis)
+        band_index = np.asarray(band_index, int)
+        n_band = int(band_index.max()) + 1
+        self.band_matrix = np.zeros((n_band, band_index.size))  # (n_band, n_wavelength)
+        self.band_matrix[band_index, np.arange(band_index.size)] = np.asarray(weights, float)
+
+    @classmethod
+    def from_system(cls, system) -> "PSFGains":
+        """The model of an :class:`~polypwfs.simulation.loop.AOSystem` (its spectral sampling)."""
+        s = system.sensor.sampling
+        return cls(system.config, s.wavelengths, s.band_index, s.weights, basis=system.basis, pupil=system.pupil)
+
+    def accumulator(self):
+        """A new long-exposure PSF accumulator at the simulated wavelengths on the model's grid."""
+        from ..optics.psf import LongExposurePSF
+
+        sampling = self.model.model.psf_sampling
+        return LongExposurePSF(
+            self.pupil, self.model.wavelengths, self.config.telescope.diameter,
+            oversampling=sampling["oversampling"], n_lambda_over_d=sampling["n_lambda_over_d"],
+        )
+
+    def wavelength_gains(self, psf: np.ndarray) -> np.ndarray:
+        """Gains at every simulated wavelength, shape (n_wavelength, n_mode).
+
+        ``psf``: mean PSF of an :meth:`accumulator`, shape (n_wavelength, n_f, n_f).
+        """
+        m = self.model
+        return m.model.optical_gains(psf, m.maps, spectra=m.spectra)
+
+    def gains(self, psf: np.ndarray) -> np.ndarray:
+        """Band optical gains, shape (n_band, n_mode) (photon-weighted mean over each band)."""
+        return self.band_matrix @ self.wavelength_gains(psf)

@@ -17,7 +17,6 @@ import numpy as np
 from .. import plots
 from ..config import SystemConfig
 from ..io import write_json
-from ..optical_gain.compensation import OpticalGainCompensator
 from ..optical_gain.lut import load_or_build_lut
 from ..optical_gain.tracking import lut_ratios
 from .loop import build, run
@@ -52,15 +51,13 @@ def tracked_runs(cfg: SystemConfig, out: Path, progress=None) -> tuple:
     runs = {}
     for label, compensate in (("no compensation", False), ("OG compensation", True)):
         system.reset(**{"optical_gain.compensation": compensate, "optical_gain.tracking": True})
-        comp = OpticalGainCompensator(system, lut)
         task = progress.add_task(f"loop: {label}", total=cfg.n_frames) if progress else None
         result = run(
             system,
-            step_hook=comp,
+            lut=lut,
             progress=(lambda d, n, task=task: progress.update(task, completed=d)) if progress else None,
         )
-        result.summary["r0_tracked_m"] = float(np.mean(comp.record.r0[len(comp.record.r0) // 2 :])) if comp.record.r0 else float("nan")
-        runs[label] = (result, comp.record)
+        runs[label] = (result, result.optical_gain.record)
     return system, lut, runs
 
 

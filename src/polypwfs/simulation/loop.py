@@ -81,6 +81,8 @@ class AOSystem:
     rng: np.random.Generator
     seeds: dict = field(default_factory=dict)
     timings: dict = field(default_factory=dict)
+    lut: xr.Dataset | None = None  # OG look-up table, built on first use (optical_gain_lut)
+    psf_gains: object | None = None  # PSFGains on the sensing wavelengths, built on first use
 
     def reset(self, **changes) -> None:
         """Restart the loop from the same turbulence and noise: a fresh atmosphere from the
@@ -88,7 +90,9 @@ class AOSystem:
 
         ``changes`` are dotted config updates that need no rebuild (``atmosphere.r0``,
         ``atmosphere.L0``, wind, ``control.gain``, ``optical_gain.*``), e.g. to sweep r0 on one
-        calibrated system.
+        calibrated system. ``seed`` reseeds the turbulence and the photon noise exactly as
+        :func:`build` derives them from ``config.seed``; the detector keeps the pixel maps it was
+        built with (dead and hot pixels need a rebuild to change).
         """
         allowed = ("atmosphere.", "control.gain", "optical_gain.", "run.", "seed")
         for key in changes:
@@ -97,6 +101,8 @@ class AOSystem:
         if changes:
             self.config = self.config.updated(**changes)
         cfg = self.config
+        if "seed" in changes:
+            self.seeds.update(_derive_seeds(cfg.seed))
         self.atmosphere = Atmosphere.from_config(
             cfg.atmosphere, cfg.telescope, np.random.default_rng(self.seeds["atmosphere"])
         )
@@ -108,6 +114,31 @@ class AOSystem:
     @property
     def band_names(self) -> tuple[str, ...]:
         return self.sensor.sampling.band_names
+
+    def optical_gain_lut(self, cache_dir=None) -> xr.Dataset:
+        """The OG look-up table of the configuration on its ``optical_gain`` r0 grid (kept).
+
+        Built once (in ``cache_dir`` if given, see :func:`~polypwfs.optical_gain.lut.load_or_build_lut`).
+        """
+        from ..optical_gain.lut import build_lut, load_or_build_lut
+
+        og = self.config.optical_gain
+        grid = np.geomspace(og.r0_min, og.r0_max, og.r0_points)
+        key_ok = self.lut is not None and np.allclose(self.lut["r0"].values, grid)
+        if not key_ok:
+            if cache_dir is not None:
+                self.lut = load_or_build_lut(self.config, grid, cache_dir, basis=self.basis)
+            else:
+                self.lut = build_lut(self.config, grid, basis=self.basis)
+        return self.lut
+
+    def optical_gain_model(self):
+        """:class:`~polypwfs.optical_gain.lut.PSFGains` on the sensing wavelengths (kept)."""
+        from ..optical_gain.lut import PSFGains
+
+        if self.psf_gains is None:
+            self.psf_gains = PSFGains.from_system(self)
+        return self.psf_gains
 
     @property
     def n_modes(self) -> int:
@@ -124,10 +155,15 @@ def build(config: SystemConfig, *, progress: Callable[[str, int, int], None] | N
         return _build(config, progress)
 
 
+def _derive_seeds(seed: int) -> dict[str, int]:
+    """Seeds of the turbulence, the detector maps and the photon noise from ``config.seed``."""
+    rng = np.random.default_rng(seed)
+    return {"atmosphere": int(rng.integers(2**63)), "detector": int(rng.integers(2**63)), "noise": int(rng.integers(2**63))}
+
+
 def _build(config: SystemConfig, progress: Callable[[str, int, int], None] | None) -> AOSystem:
     t_start = _time.perf_counter()
     timings: dict[str, float] = {}
-    rng = np.random.default_rng(config.seed)
     tel, pyr_cfg = config.telescope, config.pyramid
     real = np.float32 if pyr_cfg.precision == "single" else np.float64
 
@@ -141,7 +177,7 @@ def _build(config: SystemConfig, progress: Callable[[str, int, int], None] | Non
     if progress:
         progress("KL basis", 1, 1)
 
-    seeds = {"atmosphere": int(rng.integers(2**63)), "detector": int(rng.integers(2**63)), "noise": int(rng.integers(2**63))}
+    seeds = _derive_seeds(config.seed)
     atmosphere = Atmosphere.from_config(config.atmosphere, tel, np.random.default_rng(seeds["atmosphere"]))
 
     bands = resolve_bands(pyr_cfg.bands, colour_case=pyr_cfg.colour_case)
@@ -211,6 +247,7 @@ class LoopResult:
     psd_frequency: np.ndarray  # [cycles/m]
     psd: np.ndarray  # residual OPD PSD [m^2 m^2], radially averaged
     frames: np.ndarray  # last detector frame per band (n_band, ny, nx)
+    optical_gain: object | None = None  # the run's OpticalGainCompensator (its record), if any
 
 
 class ClosedLoop:
@@ -223,15 +260,21 @@ class ClosedLoop:
         Frames to record (telemetry is preallocated for them).
     step_hook : callable, optional
         ``step_hook(t, system, c_band, c_poly, photons, command)`` after each frame's
-        reconstruction (OG tracking uses it to update the optical gains, weights and loop gains
-        between frames).
+        reconstruction (``photons`` is None in noise-free runs).
+    optical_gain : OpticalGainCompensator, optional
+        OG tracking/compensation (:func:`run` attaches one when the configuration asks for it):
+        called like ``step_hook`` with the frame's residual OPD, it updates the optical gains,
+        weights and loop gains between frames; its updates go into the telemetry.
     """
 
-    def __init__(self, system: AOSystem, n_frames: int, step_hook: Callable[..., None] | None = None) -> None:
+    def __init__(
+        self, system: AOSystem, n_frames: int, step_hook: Callable[..., None] | None = None, optical_gain=None
+    ) -> None:
         cfg = system.config
         self.system = system
         self.n_frames = int(n_frames)
         self.step_hook = step_hook
+        self.optical_gain = optical_gain
         self.t = 0
         self.dt = 1.0 / cfg.control.frame_rate
         self.settle = min(int(round(cfg.run.settle_time * cfg.control.frame_rate)), self.n_frames - 1)
@@ -267,7 +310,11 @@ class ClosedLoop:
         signals = system.sensor.measure(self.residual, system.rng)  # (n_band, n_signal)
         c_band = np.matmul(system.reconstructor, signals.astype(self._real)[:, :, None])[:, :, 0]
         c_poly = combine(c_band, system.weights, system.optical_gains)
-        photons = system.sensor.last_frames.sum(axis=(-2, -1))
+        # detected counts only exist with photon noise: noise-free frames are expected counts at a
+        # nominal rate, which the telemetry must not present as detections
+        photons = system.sensor.last_frames.sum(axis=(-2, -1)) if system.sensor.photon_noise else None
+        if self.optical_gain is not None:
+            self.optical_gain(t, system, c_band, c_poly, photons, self.command, residual=self.residual)
         if self.step_hook is not None:
             self.step_hook(t, system, c_band, c_poly, photons, self.command)
         strehl = float(np.exp(-((2 * np.pi * rms / self._lam_k) ** 2)))
@@ -280,6 +327,28 @@ class ClosedLoop:
         self.command = system.integrator.step(c_poly).copy()
         self.t += 1
         self.wall_s += _time.perf_counter() - t0
+
+    def _noise_variance(self) -> xr.DataArray:
+        """Propagated photon-noise variance of the raw ``c_band`` [m^2], (band, mode).
+
+        ``[R C_n R^T]_ii`` with ``C_n = diag(I0) / N`` at the mean detected counts of the run
+        (:func:`~polypwfs.reconstruction.noise.propagated_noise_variance`); zero in noise-free
+        runs. The TLS delta of ``polypwfs track`` reads it.
+        """
+        from ..reconstruction.noise import propagated_noise_variance
+
+        system, rec = self.system, self.recorder
+        sensor = system.sensor
+        shape = (len(system.band_names), system.n_modes)
+        if sensor.photon_noise and rec.n:
+            photons = np.nanmean(rec.photons[: rec.n], axis=0)
+            i0 = sensor.reference_frames[:, sensor.signal.valid]
+            var = propagated_noise_variance(system.reconstructor, i0, photons)
+            model = "photon noise propagated through the reconstructors at the mean detected counts"
+        else:
+            var, model = np.zeros(shape), "noise-free run"
+        return xr.DataArray(var, dims=("band", "mode"), attrs={
+            "units": "m2", "long_name": "noise variance of the per-band modal coefficients c_band", "noise_model": model})
 
     def result(self) -> LoopResult:
         """Telemetry and long-exposure metrics of the frames run so far."""
@@ -300,7 +369,21 @@ class ClosedLoop:
             "frame_rate_hz": float(cfg.control.frame_rate),
             **{k: float(v) for k, v in system.timings.items()},
         }
-        telemetry = rec.to_dataset(attrs={"config": cfg.to_yaml(), "seed": int(cfg.seed), "name": cfg.name})
+        extra = {"noise_variance": self._noise_variance()}
+        og = self.optical_gain
+        if og is not None:
+            extra.update(og.telemetry_variables())
+            r0 = np.asarray(og.record.r0, float)
+            late = r0[len(r0) // 2 :]
+            summary["r0_tracked_m"] = float(np.nanmean(late)) if np.isfinite(late).any() else float("nan")
+            summary["og_status"] = {k: og.record.status.count(k) for k in set(og.record.status)}
+            if "og_true" in extra:
+                for name in ("og_true", "ratio_true"):
+                    summary[f"{name}_mean"] = dict(zip(system.band_names, map(float, np.nanmean(extra[name].values, axis=1))))
+        telemetry = rec.to_dataset(
+            attrs={"config": cfg.to_yaml(), "seed": int(cfg.seed), "name": cfg.name, "photon_noise": int(system.sensor.photon_noise)},
+            extra=extra,
+        )
         return LoopResult(
             telemetry=telemetry,
             summary=summary,
@@ -309,6 +392,7 @@ class ClosedLoop:
             psd_frequency=self._psd_freq,
             psd=self._psd_sum / max(self._psd_count, 1) if self._psd_sum is not None else None,
             frames=np.array(system.sensor.last_frames),
+            optical_gain=self.optical_gain,
         )
 
 
@@ -318,6 +402,8 @@ def run(
     n_frames: int | None = None,
     progress: Callable[[int, int], None] | None = None,
     step_hook: Callable[..., None] | None = None,
+    lut: xr.Dataset | None = None,
+    lut_cache=None,
 ) -> LoopResult:
     """Run the closed loop and return telemetry and long-exposure metrics.
 
@@ -329,10 +415,31 @@ def run(
     progress : callable, optional
         ``progress(done, total)`` after each frame.
     step_hook : callable, optional
-        See :class:`ClosedLoop`.
+        See :class:`ClosedLoop`. An :class:`~polypwfs.optical_gain.compensation.OpticalGainCompensator`
+        passed here is used as the run's OG compensator.
+    lut : xarray.Dataset, optional
+        OG look-up table for tracking (default: :meth:`AOSystem.optical_gain_lut`).
+    lut_cache : path, optional
+        Cache folder of the look-up table when it has to be built.
+
+    With ``optical_gain.tracking`` or ``optical_gain.compensation`` in the configuration, an
+    OG compensator is attached (source ``optical_gain.source``) and its updates, ``og_true``
+    and ``ratio_true`` are written to the telemetry.
     """
+    from ..optical_gain.compensation import OpticalGainCompensator
+
     n_frames = system.config.n_frames if n_frames is None else int(n_frames)
-    loop = ClosedLoop(system, n_frames, step_hook)
+    og_cfg = system.config.optical_gain
+    og = None
+    if isinstance(step_hook, OpticalGainCompensator):
+        og, step_hook = step_hook, None
+        og.n_frames = og.n_frames or n_frames
+    elif og_cfg.tracking or og_cfg.compensation:
+        needs_lut = og_cfg.tracking or og_cfg.source in ("tracker", "lut")
+        table = (lut if lut is not None else system.optical_gain_lut(lut_cache)) if needs_lut else None
+        truth = system.optical_gain_model() if og_cfg.truth_frames > 0 or og_cfg.source == "psf" else None
+        og = OpticalGainCompensator(system, table, truth, n_frames=n_frames)
+    loop = ClosedLoop(system, n_frames, step_hook, optical_gain=og)
     with threadpool_limits(limits=BLAS_THREADS, user_api="blas"):
         for t in range(n_frames):
             loop.step()

@@ -14,9 +14,25 @@ commands            (time, mode)            DM modal commands applied in the fra
 residual_rms_nm     (time)                  residual OPD rms over the pupil [nm]
 strehl_k            (time)                  instantaneous Strehl at the metric wavelength
                                             (Marechal, exp(-(2 pi sigma / lambda)^2))
-photons             (time, band)            detected counts per band in the frame (optional)
-noise_variance      (band, mode)            noise variance of c_band [m^2] (optional)
+photons             (time, band)            detected counts per band in the frame (photon-noise
+                                            runs only: noise-free frames are not detections)
+noise_variance      (band, mode)            propagated photon-noise variance of c_band [m^2]
+                                            (zero in noise-free runs); the TLS delta
+r0_fit              (og_time)               r0 at 500 nm fitted by the OG tracker [m]
+ratio_tracked       (og_time, band, mode)   tracker's OG ratios (per radial order, per mode)
+optical_gains       (og_time, band, mode)   OG estimate after clamp/hold (applied if the
+                                            attribute ``applied`` is 1)
+weights             (og_time, band, mode)   band weights of the combination
+loop_gains          (og_time, mode)         modal integrator gains
+og_status           (og_time)               ok / clamped / held / no-data
+og_true             (band, mode)            optical gains from the closed-loop PSF of the last
+                                            ``optical_gain.truth_frames`` frames
+ratio_true          (band, mode)            og_true over og_true of the reference band
 ==================  ======================  ==================================================
+
+The ``og_time`` variables exist when the run tracked or compensated optical gains
+(:class:`~polypwfs.optical_gain.compensation.OpticalGainCompensator`). The attribute
+``photon_noise`` (0/1) says whether the frames carry photon noise.
 
 Coordinates: ``time`` [s], ``band`` (names), ``wavelength`` (band) [m], ``mode``,
 ``radial_order`` (mode). Attributes: ``config`` (YAML of the run), ``seed``, ``frame_rate``.
