@@ -174,7 +174,9 @@ class PyramidConfig(_Section):
 
     bands: tuple[str, ...] = ("Z", "Y", "J", "H")
     colour_case: int | None = Field(None, ge=1, le=5)
-    wavelengths_per_band: int = Field(1, ge=1, le=32, description="sub-wavelengths per band")
+    wavelengths_per_band: int | None = Field(
+        None, ge=1, le=32, description="sub-wavelengths per band (default: 3 for merged bands and bands wider than 15% of their centre, else 1)"
+    )
     n_pixels: int = Field(50, ge=4, le=512, description="detector pixels across each pupil image")
     modulation: float = Field(3.0, ge=0, le=50, description="modulation radius [lambda/D at the reference]")
     modulation_wavelength: Length | None = Field(None, gt=100e-9, lt=20e-6)

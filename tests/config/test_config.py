@@ -72,7 +72,8 @@ def test_wind_out_of_range_in_a_layer(tmp_path):
 
 def test_yaml_preset_override(tmp_path):
     path = tmp_path / "c.yaml"
-    path.write_text("preset: demo\natmosphere:\n  r0: 16 cm\npyramid:\n  bands: H\n")
+    # a single band cannot track OG ratios: the override turns the demo's tracking off too
+    path.write_text("preset: demo\natmosphere:\n  r0: 16 cm\npyramid:\n  bands: H\noptical_gain: {tracking: false, compensation: false}\n")
     cfg = load_config(path)
     assert cfg.atmosphere.r0 == pytest.approx(0.16)
     assert cfg.pyramid.bands == ("H",)
@@ -93,3 +94,21 @@ def test_hash_is_stable_and_sensitive():
     assert a.hash() == SystemConfig().hash()
     assert a.hash() != a.updated(**{"atmosphere.r0": 0.1}).hash()
     assert a.hash("pyramid") == a.updated(**{"atmosphere.r0": 0.1}).hash("pyramid")
+
+
+def test_limiting_magnitude_preset_is_the_papers_section_5_6():
+    """Paper Sec. 5.6: modulation 3 lambda/D at Z for every sensor, 500 Hz, G2V with the
+    magnitude in H, photon noise, steps i-iv (compensation, weights, modal gains) on each update."""
+    from polypwfs.optical_gain.lut import sensor_reference_wavelength
+
+    cfg = load_preset("keck2-limiting-magnitude")
+    assert cfg.pyramid.modulation == 3.0 and cfg.control.frame_rate == 500.0
+    assert cfg.source.spectral_type == "G2V" and cfg.source.magnitude_band == "H" and cfg.source.magnitude is not None
+    assert cfg.detector.photon_noise and cfg.optical_gain.compensation and cfg.optical_gain.optimise_weights
+    assert cfg.control.optimise_gains and cfg.optical_gain.truth_frames == 200
+    # the single-band H sensor modulates by the same angle: 3 lambda_Z / D (Z centre 881.7 nm)
+    for bands in (["Z", "Y", "J", "H"], ["H"], ["Z"]):
+        assert sensor_reference_wavelength(cfg.updated(**{"pyramid.bands": bands})) == pytest.approx(0.8817e-6)
+    # a single-band sensor cannot track ratios: the configuration says so in one line
+    with pytest.raises(ConfigError, match="optical_gain.tracking: needs at least 2 bands"):
+        cfg.updated(**{"pyramid.bands": ["H"], "optical_gain.tracking": True, "optical_gain.source": "tracker"})

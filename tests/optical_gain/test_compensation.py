@@ -128,3 +128,25 @@ def test_hold_and_clamp(noise_free, compensated):
     assert "clamped" in set(status)
     g = clamped.telemetry["optical_gains"].values[status == "clamped"]
     assert g.min() >= 0.95 and np.isclose(g.min(), 0.95)
+
+
+def test_compensation_stays_stable_on_a_coarse_10m_system(tmp_path):
+    """Item 5: the 10 m / 0.5 m-pitch system (21 x 21 actuators, 12.5 cm pupil pixels) on which
+    compensation once diverged: with the clamp and the hold it stays stable and is no worse than
+    the uncompensated loop (K-band Strehl within 0.01 or better)."""
+    cfg = load_preset("demo").updated(**{
+        **BASE, "telescope.diameter": "10 m", "optical_gain.truth_frames": 0,
+    })
+    system = build(cfg)
+    system.optical_gain_lut(tmp_path)
+    out = {}
+    for comp in (False, True):
+        system.reset(**{"optical_gain.compensation": comp})
+        out[comp] = run(system)
+    plain, comp = out[False].summary, out[True].summary
+    assert comp["strehl_k"] >= plain["strehl_k"] - 0.01, (plain["strehl_k"], comp["strehl_k"], comp["og_status"])
+    rms = out[True].telemetry["residual_rms_nm"].values
+    assert np.all(np.isfinite(rms))
+    assert rms[-100:].mean() < 1.2 * rms[100:200].mean()  # no growth once closed
+    g = out[True].telemetry["optical_gains"].values
+    assert g.min() >= cfg.optical_gain.gain_min and g.max() <= cfg.optical_gain.gain_max

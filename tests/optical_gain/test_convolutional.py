@@ -10,7 +10,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from polypwfs.atmosphere.screens import fourier_phase_screen
 from polypwfs.atmosphere.turbulence import r0_at_wavelength
 from polypwfs.optical_gain.convolutional import (
     ConvolutionalPyramid,
@@ -24,6 +23,8 @@ from polypwfs.optics.psf import LongExposurePSF, psf_from_psd, strehl_ratio
 from polypwfs.optics.pupil import circular_pupil
 from polypwfs.reconstruction.calibration import push_pull
 from polypwfs.wfs.pyramid import Pyramid, PyramidSignal
+
+from fitting_screens import fitting_error_screens
 
 D = 8.0
 N = 64
@@ -53,15 +54,7 @@ def system():
 
 def _residual_screens(n_screens: int, r0: float, rng: np.random.Generator) -> np.ndarray:
     """Fitting-error OPD screens [m]: von Karman with the square band |f_x|, |f_y| < 1/(2d) removed."""
-    size, dx = 2 * N, D / N
-    f = np.fft.fftfreq(size, dx)
-    inside = (np.abs(f)[None, :] < 0.5 / PITCH) & (np.abs(f)[:, None] < 0.5 / PITCH)
-    out = []
-    for _ in range(n_screens):
-        spec = np.fft.fft2(fourier_phase_screen(size, dx, r0, 25.0, rng))
-        spec[inside] = 0.0
-        out.append(np.fft.ifft2(spec).real[:N, :N] * 500e-9 / (2 * np.pi))
-    return np.array(out)
+    return fitting_error_screens(n_screens, N, D, PITCH, r0, rng)
 
 
 # ------------------------------------------------------------------------ calibration model

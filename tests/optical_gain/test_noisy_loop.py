@@ -124,3 +124,23 @@ def test_steps_i_to_iv(steps):
     bright, faint = (steps[m][1].telemetry["loop_gains"].values[-1] for m in (8.0, 12.0))
     assert faint.mean() < bright.mean() - 0.05
     assert faint[30:].mean() < faint[:10].mean()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("magnitude", [8.0, 12.0])
+def test_optimised_modal_gains_against_a_scan_of_single_gains(magnitude):
+    """Item 3 (paper Sec. 5.6 step iv): at a faint magnitude (H = 12, ~90-150 nm rms of noise per
+    band) the optimised modal gains beat the best of five single gains; at a bright one (H = 8)
+    they are within 2% of it (residual rms after settling, same turbulence and noise)."""
+    system = build(noisy(magnitude, **{"optical_gain.compensation": True, "optical_gain.method": "tls"}))
+    scan = {}
+    for gain in (0.1, 0.2, 0.3, 0.4, 0.5):
+        system.reset(**{"control.gain": gain, "control.optimise_gains": False})
+        scan[gain] = run(system).summary["residual_rms_nm"]
+    system.reset(**{"control.gain": 0.4, "control.optimise_gains": True})
+    optimised = run(system).summary["residual_rms_nm"]
+    best = min(scan.values())
+    if magnitude > 10:
+        assert optimised < best, (optimised, scan)
+    else:
+        assert optimised <= 1.02 * best, (optimised, scan)

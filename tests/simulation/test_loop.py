@@ -130,3 +130,17 @@ def test_photon_noise_compensation_uses_noise_optimal_weights(tmp_path):
     photons = system.sensor.reference_frames.sum(axis=(-2, -1))
     var = propagated_noise_variance(system.reconstructor, system.sensor.reference_frames[:, valid], photons, system.optical_gains)
     assert combined_variance(w, var).sum() < combined_variance(equal_weights(3, 60), var).sum()
+
+
+def test_reset_seed_reseeds_turbulence_and_noise():
+    """AOSystem.reset(seed=s) gives the run of build(config with seed s) (ideal detector: no
+    random pixel maps), and differs from the original seed."""
+    cfg = small(**{"run.duration": "0.04 s", "run.settle_time": "0.01 s", "source.magnitude": 10.0})
+    system = build(cfg)
+    a = run(system)
+    system.reset(seed=4)
+    b = run(system)
+    c = run(build(cfg.updated(seed=4)))
+    np.testing.assert_array_equal(b.telemetry["c_band"].values, c.telemetry["c_band"].values)
+    assert not np.array_equal(a.telemetry["c_band"].values, b.telemetry["c_band"].values)
+    assert system.config.seed == 4

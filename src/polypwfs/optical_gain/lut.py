@@ -51,6 +51,7 @@ from ..optics.modes import ModalBasis, kl_basis
 from ..optics.pupil import pupil_from_config
 from ..spectral.bands import get_band, resolve_bands
 from ..wfs.pyramid import Pyramid
+from ..wfs.sensor import default_wavelengths_per_band
 from .convolutional import ConvolutionalPyramid, Cutoff, FittingErrorPSF
 
 __all__ = [
@@ -68,7 +69,7 @@ __all__ = [
     "PSFGains",
 ]
 
-MODEL_VERSION = "1"
+MODEL_VERSION = "2"
 """Version of the model behind the tables; part of the cache key (bump it when the physics changes)."""
 
 Correction = Literal["modes", "dm"]
@@ -112,12 +113,41 @@ def sensor_reference_wavelength(config: SystemConfig) -> float:
     if p.modulation_wavelength is not None:
         return float(p.modulation_wavelength)
     first = resolve_bands(p.bands, colour_case=p.colour_case)[0]
-    return float(first.sample_wavelengths(p.wavelengths_per_band)[0][0])
+    n = default_wavelengths_per_band(first) if p.wavelengths_per_band is None else p.wavelengths_per_band
+    return float(first.sample_wavelengths(n)[0][0])
+
+
+def band_sampling(config: SystemConfig):
+    """The sensor's spectral sampling and band averaging of a configuration, as the loop builds them.
+
+    Returns
+    -------
+    sampling : SpectralSampling
+        :func:`~polypwfs.wfs.sensor.spectral_sampling` of the bands (``pyramid.wavelengths_per_band``,
+        default 3 wavelengths for merged and wide bands) weighted by the star's spectrum.
+    average : ndarray, shape (n_band, n_wavelength)
+        :func:`~polypwfs.wfs.sensor.band_average_matrix` with the configured detector's band
+        response (ideal: 1 in the band; MKID: QE and energy-resolution leakage) and the star's
+        photon rates (the magnitude does not enter).
+    """
+    from ..spectral.photometry import photon_rate
+    from ..wfs.mkid import build_detector
+    from ..wfs.sensor import band_average_matrix, spectral_sampling
+
+    p, src = config.pyramid, config.source
+    bands = resolve_bands(p.bands, colour_case=p.colour_case)
+    sampling = spectral_sampling(bands, p.wavelengths_per_band, src.spectral_type)
+    rates = sampling.rates(photon_rate(src.spectral_type, 10.0, src.magnitude_band, bands, collecting_area_m2=1.0, throughput=1.0))
+    detector = build_detector(config.detector, bands, sampling.wavelengths, (1, 1), np.random.default_rng(0))
+    return sampling, band_average_matrix(detector.response_matrix, rates)
 
 
 def _settings(config: SystemConfig, correction: Correction) -> dict:
     pitch, cutoff = correction_band(config, correction)
+    sampling, average = band_sampling(config)
     return {
+        "sampling_wavelengths_m": [float(f"{w:.6g}") for w in sampling.wavelengths],
+        "band_average": [float(f"{a:.6g}") for a in average.ravel()],
         "model_version": MODEL_VERSION,
         "correction": correction,
         "correction_pitch_m": float(pitch),
@@ -287,11 +317,13 @@ def build_lut(
     r0 = _check_r0(r0)
     pyr_cfg = config.pyramid
     bands = resolve_bands(pyr_cfg.bands, colour_case=pyr_cfg.colour_case)
+    sampling, average = band_sampling(config)
     t0 = time.perf_counter()
-    model = FittingErrorGains(config, [b.centre_m for b in bands], basis=basis, correction=correction)
+    model = FittingErrorGains(config, sampling.wavelengths, basis=basis, correction=correction)
     if progress:
         progress("model", 1, 1)
-    g = model.gains(r0)  # (n_r0, n_band, n_mode)
+    # the band's gain: the mean over its detected photons of the gains at its wavelengths
+    g = np.einsum("bw,rwm->rbm", average, model.gains(r0))  # (n_r0, n_band, n_mode)
     if progress:
         progress("gains", 1, 1)
     ref = len(bands) - 1  # the longest wavelength
@@ -460,40 +492,41 @@ class PSFGains:
     wavelength (:meth:`accumulator`, a :class:`~polypwfs.optics.psf.LongExposurePSF` on the
     convolutional model's focal grid); the gains of every sub-wavelength follow from the model
     (:meth:`~polypwfs.optical_gain.convolutional.ConvolutionalPyramid.optical_gains`), and the
-    gain of a colour band is their mean weighted by the band's photon weights (star spectrum x
-    detector band response, :attr:`~polypwfs.wfs.sensor.SpectralSampling.weights`)::
+    gain of a colour band is their mean over the band's detected photons (star spectrum x
+    detector band response, :func:`~polypwfs.wfs.sensor.band_average_matrix`)::
 
-        g(band, i) = sum_k w_k g(lambda_k, i),   sum_k w_k = 1 over the band's wavelengths.
+        g(band, i) = sum_j A[band, j] g(lambda_j, i),   sum_j A[band, j] = 1,
+
+    the same average as the look-up table's (:func:`band_sampling`).
 
     Parameters
     ----------
     config : SystemConfig
     wavelengths : ndarray, shape (n_wavelength,)
         Simulated wavelengths [m], increasing.
-    band_index : ndarray of int, shape (n_wavelength,)
-        Band of each wavelength.
-    weights : ndarray, shape (n_wavelength,)
-        Photon weight of each wavelength within its band (sums to 1 per band).
+    average : ndarray, shape (n_band, n_wavelength)
+        Weight of each wavelength in each band's detected light (rows sum to 1).
     basis : ModalBasis
         The loop's KL basis.
     pupil : ndarray, shape (N, N)
         Pupil transmission of the loop.
     """
 
-    def __init__(self, config: SystemConfig, wavelengths, band_index, weights, *, basis: ModalBasis, pupil: np.ndarray) -> None:
+    def __init__(self, config: SystemConfig, wavelengths, average, *, basis: ModalBasis, pupil: np.ndarray) -> None:
         self.config = config
         self.pupil = np.asarray(pupil, float)
         self.model = FittingErrorGains(config, np.asarray(wavelengths, float), basis=basis)
-        band_index = np.asarray(band_index, int)
-        n_band = int(band_index.max()) + 1
-        self.band_matrix = np.zeros((n_band, band_index.size))  # (n_band, n_wavelength)
-        self.band_matrix[band_index, np.arange(band_index.size)] = np.asarray(weights, float)
+        self.band_matrix = np.asarray(average, float)  # (n_band, n_wavelength)
 
     @classmethod
     def from_system(cls, system) -> "PSFGains":
-        """The model of an :class:`~polypwfs.simulation.loop.AOSystem` (its spectral sampling)."""
-        s = system.sensor.sampling
-        return cls(system.config, s.wavelengths, s.band_index, s.weights, basis=system.basis, pupil=system.pupil)
+        """The model of an :class:`~polypwfs.simulation.loop.AOSystem`: its simulated wavelengths,
+        its detector's band response and its star's photon rates."""
+        from ..wfs.sensor import band_average_matrix
+
+        sensor = system.sensor
+        average = band_average_matrix(sensor.detector.response_matrix, sensor.rates)
+        return cls(system.config, sensor.sampling.wavelengths, average, basis=system.basis, pupil=system.pupil)
 
     def accumulator(self):
         """A new long-exposure PSF accumulator at the simulated wavelengths on the model's grid."""

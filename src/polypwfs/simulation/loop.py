@@ -89,12 +89,12 @@ class AOSystem:
         recorded seed, zero DM, unit optical gains, equal weights, configured loop gains.
 
         ``changes`` are dotted config updates that need no rebuild (``atmosphere.r0``,
-        ``atmosphere.L0``, wind, ``control.gain``, ``optical_gain.*``), e.g. to sweep r0 on one
+        ``atmosphere.L0``, wind, ``control.gain``, ``control.optimise_gains``, ``optical_gain.*``), e.g. to sweep r0 on one
         calibrated system. ``seed`` reseeds the turbulence and the photon noise exactly as
         :func:`build` derives them from ``config.seed``; the detector keeps the pixel maps it was
         built with (dead and hot pixels need a rebuild to change).
         """
-        allowed = ("atmosphere.", "control.gain", "optical_gain.", "run.", "seed")
+        allowed = ("atmosphere.", "control.gain", "control.optimise_gains", "optical_gain.", "run.", "seed")
         for key in changes:
             if not key.startswith(allowed):
                 raise ValueError(f"{key}: changing it needs a rebuild (use build(config))")

@@ -18,7 +18,35 @@ import numpy as np
 from ..spectral.bands import Band
 from .pyramid import Pyramid, PyramidSignal
 
-__all__ = ["PolychromaticPWFS", "SpectralSampling", "spectral_sampling"]
+__all__ = [
+    "PolychromaticPWFS",
+    "SpectralSampling",
+    "spectral_sampling",
+    "default_wavelengths_per_band",
+    "WIDE_BAND_FRACTION",
+    "WIDE_BAND_WAVELENGTHS",
+    "band_average_matrix",
+]
+
+WIDE_BAND_FRACTION = 0.15
+"""A band wider than this fraction of its centre wavelength is sampled at several wavelengths."""
+
+WIDE_BAND_WAVELENGTHS = 3
+"""Default number of wavelengths of a merged or wide band."""
+
+
+def default_wavelengths_per_band(band: Band) -> int:
+    """Wavelengths simulating a band when ``pyramid.wavelengths_per_band`` is not set.
+
+    :data:`WIDE_BAND_WAVELENGTHS` (3) for a merged band (members separated by a gap, e.g.
+    case 3's Z+Y, whose single representative wavelength would sit in the 925-970 nm absorption
+    gap between Z and Y) and for a band whose outer width exceeds :data:`WIDE_BAND_FRACTION`
+    (15%) of its centre (the PWFS response changes by more than that across it); 1 otherwise
+    (the paper's one wavelength per band).
+    """
+    wide = (band.end_m - band.start_m) > WIDE_BAND_FRACTION * band.centre_m
+    return WIDE_BAND_WAVELENGTHS if (len(band.members) > 1 or wide) else 1
+
 
 
 @dataclass(frozen=True)
@@ -55,21 +83,40 @@ class SpectralSampling:
         return np.asarray(band_rates, dtype=float)[self.band_index] * self.weights
 
 
-def spectral_sampling(bands: Sequence[Band], per_band: int = 1, spectral_type: str | None = None) -> SpectralSampling:
+def spectral_sampling(
+    bands: Sequence[Band], per_band: int | None = 1, spectral_type: str | None = None
+) -> SpectralSampling:
     """Wavelengths representing each band: its centre (``per_band=1``, the paper) or
-    ``per_band`` sub-wavelengths weighted by the source photon spectrum (flat if no type)."""
+    ``per_band`` sub-wavelengths weighted by the source photon spectrum (flat if no type);
+    ``per_band=None``: :func:`default_wavelengths_per_band` for each band."""
     wls, idx, wts = [], [], []
     for i, band in enumerate(bands):
-        if per_band > 1 and spectral_type is not None:
+        n = default_wavelengths_per_band(band) if per_band is None else int(per_band)
+        if n > 1 and spectral_type is not None:
             from ..spectral.photometry import band_sub_wavelengths
 
-            w, p = band_sub_wavelengths(band, per_band, spectral_type)
+            w, p = band_sub_wavelengths(band, n, spectral_type)
         else:
-            w, p = band.sample_wavelengths(per_band)
+            w, p = band.sample_wavelengths(n)
         wls.append(w)
         wts.append(p / p.sum())
         idx.append(np.full(w.size, i))
     return SpectralSampling(tuple(bands), np.concatenate(wls), np.concatenate(idx), np.concatenate(wts))
+
+
+def band_average_matrix(response_matrix: np.ndarray, rates: np.ndarray) -> np.ndarray:
+    """Weights of each simulated wavelength in each band's detected light, (n_band, n_wavelength).
+
+    ``A[b, j] = M[b, j] r_j / sum_k M[b, k] r_k`` with ``M`` the detector's band response (QE x
+    the probability that a photon of wavelength j is counted in band b; the ideal detector's
+    is 1 inside the band) and ``r_j`` the photon rate at wavelength j (the star's spectrum).
+    A band's optical gain is ``sum_j A[b, j] g(lambda_j)``, the mean over its detected photons.
+    """
+    m = np.asarray(response_matrix, float) * np.asarray(rates, float)[None, :]
+    total = m.sum(axis=1, keepdims=True)
+    out = np.zeros_like(m)
+    np.divide(m, total, out=out, where=total > 0)
+    return out
 
 
 class PolychromaticPWFS:
