@@ -20,8 +20,6 @@ from polypwfs.simulation.loop import build
 from polypwfs.spectral.bands import resolve_bands
 from polypwfs.wfs.sensor import spectral_sampling
 
-from fitting_screens import fitting_error_screens
-
 
 def test_case_3_no_longer_sits_in_the_absorption_gap():
     bands = resolve_bands((), colour_case=3)
@@ -60,7 +58,7 @@ def merged_system():
     return build(cfg)
 
 
-def test_lut_and_end_to_end_sensor_agree_for_merged_and_single_bands(merged_system):
+def test_lut_and_end_to_end_sensor_agree_for_merged_and_single_bands(merged_system, fitting_error_screens):
     """End-to-end push-pull of the sensor (3 wavelengths in Z+Y, 3 in H, counted per band)
     around 4 fitting-error screens, against the convolutional model on their long-exposure PSF
     averaged with the LUT's band weights. The model-vs-end-to-end accuracy of a single

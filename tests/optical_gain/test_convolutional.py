@@ -24,8 +24,6 @@ from polypwfs.optics.pupil import circular_pupil
 from polypwfs.reconstruction.calibration import push_pull
 from polypwfs.wfs.pyramid import Pyramid, PyramidSignal
 
-from fitting_screens import fitting_error_screens
-
 D = 8.0
 N = 64
 N_ACT = 17
@@ -50,11 +48,6 @@ def system():
         "im_cal": im_cal, "spectra": spectra,
     }
     pyramid.close()
-
-
-def _residual_screens(n_screens: int, r0: float, rng: np.random.Generator) -> np.ndarray:
-    """Fitting-error OPD screens [m]: von Karman with the square band |f_x|, |f_y| < 1/(2d) removed."""
-    return fitting_error_screens(n_screens, N, D, PITCH, r0, rng)
 
 
 # ------------------------------------------------------------------------ calibration model
@@ -129,14 +122,14 @@ def test_fast_gains_equal_signal_space_gains(system):
     assert np.all(fast[:, 0] < fast[:, 1]) and np.all(fast[0] < fast[1])
 
 
-def test_gains_on_fitting_error_screens_match_end_to_end(system):
+def test_gains_on_fitting_error_screens_match_end_to_end(system, fitting_error_screens):
     """End-to-end push-pull around 8 fitting-error screens vs the model with their long-exposure PSF.
 
     g_i from the screen-averaged IM (identical to averaging per-screen gains: g is linear in IM_sky).
     """
     model, maps, measure = system["model"], system["maps"], system["measure"]
     rng = np.random.default_rng(2024)
-    screens = _residual_screens(8, 0.14, rng)
+    screens = fitting_error_screens(8, N, D, PITCH, 0.14, rng)
     screens -= np.sum(screens * system["pupil"], axis=(1, 2), keepdims=True) / system["pupil"].sum()
     long_exposure = LongExposurePSF(system["pupil"], WAVELENGTHS, D, **model.psf_sampling)
     im_sky = np.zeros_like(system["im_cal"])
