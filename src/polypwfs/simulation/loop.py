@@ -89,8 +89,8 @@ class AOSystem:
         recorded seed, zero DM, unit optical gains, equal weights, configured loop gains.
 
         ``changes`` are dotted config updates that need no rebuild (``atmosphere.r0``,
-        ``atmosphere.L0``, wind, ``control.gain``, ``control.optimise_gains``, ``optical_gain.*``), e.g. to sweep r0 on one
-        calibrated system. ``seed`` reseeds the turbulence and the photon noise exactly as
+        ``atmosphere.L0``, wind, ``control.gain``, ``control.optimise_gains``,
+        ``optical_gain.*``), e.g. to sweep r0 on one calibrated system. ``seed`` reseeds the turbulence and the photon noise exactly as
         :func:`build` derives them from ``config.seed``; the detector keeps the pixel maps it was
         built with (dead and hot pixels need a rebuild to change).
         """
@@ -120,12 +120,12 @@ class AOSystem:
 
         Built once (in ``cache_dir`` if given, see :func:`~polypwfs.optical_gain.lut.load_or_build_lut`).
         """
-        from ..optical_gain.lut import build_lut, load_or_build_lut
+        from ..optical_gain.lut import build_lut, load_or_build_lut, lut_key
 
         og = self.config.optical_gain
         grid = np.geomspace(og.r0_min, og.r0_max, og.r0_points)
-        key_ok = self.lut is not None and np.allclose(self.lut["r0"].values, grid)
-        if not key_ok:
+        # a reset may change the r0 grid or L0: the key says whether the kept table still applies
+        if self.lut is None or self.lut.attrs.get("lut_key") != lut_key(self.config, grid):
             if cache_dir is not None:
                 self.lut = load_or_build_lut(self.config, grid, cache_dir, basis=self.basis)
             else:
