@@ -40,8 +40,12 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--cache", default="og-noisy-cache")
     ap.add_argument("--skip-scan", action="store_true")
+    ap.add_argument("--scan-only", action="store_true")
     args = ap.parse_args()
     out = {"loadavg": os.getloadavg()}
+    lut = None
+    if args.scan_only:
+        return scan(args, out)
 
     system = build(load_preset("demo").updated(**BASE))
     lut = system.optical_gain_lut(args.cache)
@@ -84,20 +88,42 @@ def main() -> None:
     print(json.dumps(out), flush=True)
 
     if not args.skip_scan:
-        scan = {}
-        for mag in (8.0, 12.0):
-            s = build(load_preset("demo").updated(**{**BASE, "source.magnitude": mag, "optical_gain.truth_frames": 0,
-                                                     "optical_gain.compensation": True, "optical_gain.method": "tls"}))
+        scan(args, out, lut)
+    else:
+        print(json.dumps(out))
+
+
+def late_rms(result, start_s: float) -> float:
+    """Residual rms [nm] over the frames after ``start_s`` (the modal gains are optimised from
+    the first update with a full pseudo-open-loop buffer, 0.4 s, on)."""
+    ds = result.telemetry
+    keep = ds["time"].values >= start_s
+    return float(np.sqrt(np.mean(ds["residual_rms_nm"].values[keep] ** 2)))
+
+
+def scan(args, out, lut=None) -> None:
+    """Step iv against a scan of five single gains, H = 8 and H = 13 (same turbulence and noise)."""
+    result = {}
+    for mag in (8.0, 13.0):
+        s = build(load_preset("demo").updated(**{**BASE, "source.magnitude": mag, "optical_gain.truth_frames": 0,
+                                                 "optical_gain.compensation": True, "optical_gain.method": "tls"}))
+        if lut is not None:
             s.lut = lut
-            row = {}
-            for gain in (0.1, 0.2, 0.3, 0.4, 0.5):
-                s.reset(**{"control.gain": gain, "control.optimise_gains": False})
-                row[f"g={gain}"] = run(s).summary["residual_rms_nm"]
-            s.reset(**{"control.gain": 0.4, "control.optimise_gains": True})
-            row["optimised"] = run(s).summary["residual_rms_nm"]
-            scan[f"H={mag:g}"] = row
-        out["step_iv_scan_residual_rms_nm"] = scan
+        else:
+            s.optical_gain_lut(args.cache)
+        row = {}
+        for gain in (0.1, 0.2, 0.3, 0.4, 0.5):
+            s.reset(**{"control.gain": gain, "control.optimise_gains": False})
+            r = run(s)
+            row[f"g={gain}"] = {"all": r.summary["residual_rms_nm"], "late": late_rms(r, 0.5)}
+        s.reset(**{"control.gain": 0.4, "control.optimise_gains": True})
+        r = run(s)
+        row["optimised"] = {"all": r.summary["residual_rms_nm"], "late": late_rms(r, 0.5)}
+        result[f"H={mag:g}"] = row
+    out["step_iv_scan_residual_rms_nm"] = result
     print(json.dumps(out))
+
+
 
 
 if __name__ == "__main__":
