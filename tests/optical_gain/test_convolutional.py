@@ -10,7 +10,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from polypwfs.atmosphere.screens import fourier_phase_screen
 from polypwfs.atmosphere.turbulence import r0_at_wavelength
 from polypwfs.optical_gain.convolutional import (
     ConvolutionalPyramid,
@@ -49,19 +48,6 @@ def system():
         "im_cal": im_cal, "spectra": spectra,
     }
     pyramid.close()
-
-
-def _residual_screens(n_screens: int, r0: float, rng: np.random.Generator) -> np.ndarray:
-    """Fitting-error OPD screens [m]: von Karman with the square band |f_x|, |f_y| < 1/(2d) removed."""
-    size, dx = 2 * N, D / N
-    f = np.fft.fftfreq(size, dx)
-    inside = (np.abs(f)[None, :] < 0.5 / PITCH) & (np.abs(f)[:, None] < 0.5 / PITCH)
-    out = []
-    for _ in range(n_screens):
-        spec = np.fft.fft2(fourier_phase_screen(size, dx, r0, 25.0, rng))
-        spec[inside] = 0.0
-        out.append(np.fft.ifft2(spec).real[:N, :N] * 500e-9 / (2 * np.pi))
-    return np.array(out)
 
 
 # ------------------------------------------------------------------------ calibration model
@@ -136,14 +122,14 @@ def test_fast_gains_equal_signal_space_gains(system):
     assert np.all(fast[:, 0] < fast[:, 1]) and np.all(fast[0] < fast[1])
 
 
-def test_gains_on_fitting_error_screens_match_end_to_end(system):
+def test_gains_on_fitting_error_screens_match_end_to_end(system, fitting_error_screens):
     """End-to-end push-pull around 8 fitting-error screens vs the model with their long-exposure PSF.
 
     g_i from the screen-averaged IM (identical to averaging per-screen gains: g is linear in IM_sky).
     """
     model, maps, measure = system["model"], system["maps"], system["measure"]
     rng = np.random.default_rng(2024)
-    screens = _residual_screens(8, 0.14, rng)
+    screens = fitting_error_screens(8, N, D, PITCH, 0.14, rng)
     screens -= np.sum(screens * system["pupil"], axis=(1, 2), keepdims=True) / system["pupil"].sum()
     long_exposure = LongExposurePSF(system["pupil"], WAVELENGTHS, D, **model.psf_sampling)
     im_sky = np.zeros_like(system["im_cal"])

@@ -62,7 +62,7 @@ def register(app: typer.Typer) -> None:
             "the bars show the time left",
             highlight=False,
         )
-        system, result = run_with_progress(cfg)
+        system, result = run_with_progress(cfg, lut_cache=out / "cache")
         write_run(out, system, result, report=report)
         console.print(f"K-band Strehl {result.summary['strehl_k']:.3f}; wrote {out}/telemetry.nc, summary.json")
 

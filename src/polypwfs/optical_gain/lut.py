@@ -37,6 +37,7 @@ from __future__ import annotations
 import hashlib
 import json
 import time
+import warnings
 from pathlib import Path
 from typing import Callable, Iterable, Literal, Sequence
 
@@ -50,6 +51,7 @@ from ..optics.modes import ModalBasis, kl_basis
 from ..optics.pupil import pupil_from_config
 from ..spectral.bands import get_band, resolve_bands
 from ..wfs.pyramid import Pyramid
+from ..wfs.sensor import default_wavelengths_per_band
 from .convolutional import ConvolutionalPyramid, Cutoff, FittingErrorPSF
 
 __all__ = [
@@ -64,9 +66,10 @@ __all__ = [
     "load_or_build_lut",
     "lut_to_fits",
     "band_edge_rms",
+    "PSFGains",
 ]
 
-MODEL_VERSION = "1"
+MODEL_VERSION = "2"
 """Version of the model behind the tables; part of the cache key (bump it when the physics changes)."""
 
 Correction = Literal["modes", "dm"]
@@ -110,12 +113,41 @@ def sensor_reference_wavelength(config: SystemConfig) -> float:
     if p.modulation_wavelength is not None:
         return float(p.modulation_wavelength)
     first = resolve_bands(p.bands, colour_case=p.colour_case)[0]
-    return float(first.sample_wavelengths(p.wavelengths_per_band)[0][0])
+    n = default_wavelengths_per_band(first) if p.wavelengths_per_band is None else p.wavelengths_per_band
+    return float(first.sample_wavelengths(n)[0][0])
+
+
+def band_sampling(config: SystemConfig):
+    """The sensor's spectral sampling and band averaging of a configuration, as the loop builds them.
+
+    Returns
+    -------
+    sampling : SpectralSampling
+        :func:`~polypwfs.wfs.sensor.spectral_sampling` of the bands (``pyramid.wavelengths_per_band``,
+        default 3 wavelengths for merged and wide bands) weighted by the star's spectrum.
+    average : ndarray, shape (n_band, n_wavelength)
+        :func:`~polypwfs.wfs.sensor.band_average_matrix` with the configured detector's band
+        response (ideal: 1 in the band; MKID: QE and energy-resolution leakage) and the star's
+        photon rates (the magnitude does not enter).
+    """
+    from ..spectral.photometry import photon_rate
+    from ..wfs.mkid import build_detector
+    from ..wfs.sensor import band_average_matrix, spectral_sampling
+
+    p, src = config.pyramid, config.source
+    bands = resolve_bands(p.bands, colour_case=p.colour_case)
+    sampling = spectral_sampling(bands, p.wavelengths_per_band, src.spectral_type)
+    rates = sampling.rates(photon_rate(src.spectral_type, 10.0, src.magnitude_band, bands, collecting_area_m2=1.0, throughput=1.0))
+    detector = build_detector(config.detector, bands, sampling.wavelengths, (1, 1), np.random.default_rng(0))
+    return sampling, band_average_matrix(detector.response_matrix, rates)
 
 
 def _settings(config: SystemConfig, correction: Correction) -> dict:
     pitch, cutoff = correction_band(config, correction)
+    sampling, average = band_sampling(config)
     return {
+        "sampling_wavelengths_m": [float(f"{w:.6g}") for w in sampling.wavelengths],
+        "band_average": [float(f"{a:.6g}") for a in average.ravel()],
         "model_version": MODEL_VERSION,
         "correction": correction,
         "correction_pitch_m": float(pitch),
@@ -285,11 +317,13 @@ def build_lut(
     r0 = _check_r0(r0)
     pyr_cfg = config.pyramid
     bands = resolve_bands(pyr_cfg.bands, colour_case=pyr_cfg.colour_case)
+    sampling, average = band_sampling(config)
     t0 = time.perf_counter()
-    model = FittingErrorGains(config, [b.centre_m for b in bands], basis=basis, correction=correction)
+    model = FittingErrorGains(config, sampling.wavelengths, basis=basis, correction=correction)
     if progress:
         progress("model", 1, 1)
-    g = model.gains(r0)  # (n_r0, n_band, n_mode)
+    # the band's gain: the mean over its detected photons of the gains at its wavelengths
+    g = np.einsum("bw,rwm->rbm", average, model.gains(r0))  # (n_r0, n_band, n_mode)
     if progress:
         progress("gains", 1, 1)
     ref = len(bands) - 1  # the longest wavelength
@@ -344,7 +378,7 @@ def load_or_build_lut(
 
     The file is ``cache_dir / f"og-lut-{key}.nc"`` with ``key = lut_key(config, r0, correction)``;
     a new table is written atomically (:func:`polypwfs.io.save_dataset`). A cached file whose
-    ``lut_key`` attribute does not match (or that cannot be read) is rebuilt.
+    ``lut_key`` attribute does not match (or that cannot be read) is rebuilt, with a warning.
     """
     r0 = _check_r0(r0)
     key = lut_key(config, r0, correction)
@@ -352,10 +386,13 @@ def load_or_build_lut(
     if path.exists():
         try:
             ds = load_lut(path)
-        except (OSError, ValueError):
+        except (OSError, ValueError) as exc:
+            warnings.warn(f"{path}: unreadable OG look-up table in the cache ({exc.__class__.__name__}); rebuilding it", stacklevel=2)
             ds = None
         if ds is not None and ds.attrs.get("lut_key") == key:
             return ds
+        if ds is not None:
+            warnings.warn(f"{path}: cached OG look-up table has key {ds.attrs.get('lut_key')!r}, expected {key!r}; rebuilding it", stacklevel=2)
     ds = build_lut(config, r0, basis=basis, correction=correction, progress=progress)
     save_dataset(ds, path)
     return ds
@@ -443,3 +480,72 @@ def band_edge_rms(
         attrs={"long_name": "rms over modes of g(centre) - g(edge)", "correction": correction},
         name="rms_og_error",
     )
+
+
+# --------------------------------------------------------------------------- closed-loop PSF
+class PSFGains:
+    """Optical gains from the closed-loop long-exposure PSF (the paper's "true" optical gains).
+
+    Paper Sec. 5.6: the optical gains of the single-band sensors are computed "with the
+    convolutional model from the PSF averaged over the last 200 frames of the loop". The
+    residual OPD of each frame is propagated to the pyramid tip at every *simulated*
+    wavelength (:meth:`accumulator`, a :class:`~polypwfs.optics.psf.LongExposurePSF` on the
+    convolutional model's focal grid); the gains of every sub-wavelength follow from the model
+    (:meth:`~polypwfs.optical_gain.convolutional.ConvolutionalPyramid.optical_gains`), and the
+    gain of a colour band is their mean over the band's detected photons (star spectrum x
+    detector band response, :func:`~polypwfs.wfs.sensor.band_average_matrix`)::
+
+        g(band, i) = sum_j A[band, j] g(lambda_j, i),   sum_j A[band, j] = 1,
+
+    the same average as the look-up table's (:func:`band_sampling`).
+
+    Parameters
+    ----------
+    config : SystemConfig
+    wavelengths : ndarray, shape (n_wavelength,)
+        Simulated wavelengths [m], increasing.
+    average : ndarray, shape (n_band, n_wavelength)
+        Weight of each wavelength in each band's detected light (rows sum to 1).
+    basis : ModalBasis
+        The loop's KL basis.
+    pupil : ndarray, shape (N, N)
+        Pupil transmission of the loop.
+    """
+
+    def __init__(self, config: SystemConfig, wavelengths, average, *, basis: ModalBasis, pupil: np.ndarray) -> None:
+        self.config = config
+        self.pupil = np.asarray(pupil, float)
+        self.model = FittingErrorGains(config, np.asarray(wavelengths, float), basis=basis)
+        self.band_matrix = np.asarray(average, float)  # (n_band, n_wavelength)
+
+    @classmethod
+    def from_system(cls, system) -> "PSFGains":
+        """The model of an :class:`~polypwfs.simulation.loop.AOSystem`: its simulated wavelengths,
+        its detector's band response and its star's photon rates."""
+        from ..wfs.sensor import band_average_matrix
+
+        sensor = system.sensor
+        average = band_average_matrix(sensor.detector.response_matrix, sensor.rates)
+        return cls(system.config, sensor.sampling.wavelengths, average, basis=system.basis, pupil=system.pupil)
+
+    def accumulator(self):
+        """A new long-exposure PSF accumulator at the simulated wavelengths on the model's grid."""
+        from ..optics.psf import LongExposurePSF
+
+        sampling = self.model.model.psf_sampling
+        return LongExposurePSF(
+            self.pupil, self.model.wavelengths, self.config.telescope.diameter,
+            oversampling=sampling["oversampling"], n_lambda_over_d=sampling["n_lambda_over_d"],
+        )
+
+    def wavelength_gains(self, psf: np.ndarray) -> np.ndarray:
+        """Gains at every simulated wavelength, shape (n_wavelength, n_mode).
+
+        ``psf``: mean PSF of an :meth:`accumulator`, shape (n_wavelength, n_f, n_f).
+        """
+        m = self.model
+        return m.model.optical_gains(psf, m.maps, spectra=m.spectra)
+
+    def gains(self, psf: np.ndarray) -> np.ndarray:
+        """Band optical gains, shape (n_band, n_mode) (photon-weighted mean over each band)."""
+        return self.band_matrix @ self.wavelength_gains(psf)
