@@ -1,11 +1,13 @@
-"""Studies at reduced size: the paper's trends on the small system, and resuming."""
+"""Studies at reduced size on the sweep engine: the paper's trends on the small system, and resuming."""
 
 import json
 
+import numpy as np
 import pytest
+import xarray as xr
 
+from polypwfs.io import save_dataset
 from polypwfs.studies import get_study
-from polypwfs.studies.runner import case_path
 
 
 @pytest.mark.slow
@@ -17,13 +19,16 @@ def test_band_loops_trends_and_resume(tmp_path):
         assert res[f"{name}_r0_16"]["strehl_k"] > res[f"{name}_r0_8"]["strehl_k"]
     # uncompensated at r0 = 8 cm the Z loop is the worst (largest optical-gain loss)
     assert res["Z_r0_8"]["strehl_k"] < res["H_r0_8"]["strehl_k"]
-    # resume: a stored case is not recomputed
-    path = case_path(tmp_path, "Z_r0_8")
-    data = json.loads(path.read_text())
-    data["strehl_k"] = -1.0
-    path.write_text(json.dumps(data))
-    again = study(tmp_path, size="ci")
+    # resume: a stored case is not recomputed, results.nc is rebuilt from cases/
+    results = xr.load_dataset(tmp_path / "results.nc")
+    case_id = str(results["case_id"].sel(pyramid_bands="Z", atmosphere_r0=0.08, repeat=0).values)
+    path = tmp_path / "cases" / f"{case_id}.nc"
+    case = xr.load_dataset(path)
+    case["strehl_k"] = xr.DataArray(np.float64(-1.0))
+    save_dataset(case, path)
+    again, summary = study.run(tmp_path, size="ci")
     assert again["Z_r0_8"]["strehl_k"] == -1.0
+    assert json.loads(summary.attrs["summary"])["computed"] == 0
 
 
 @pytest.mark.slow

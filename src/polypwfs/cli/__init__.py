@@ -18,9 +18,9 @@ app = typer.Typer(
 
 
 def _register_all() -> None:
-    from . import mkid, og, run, spectral
+    from . import mkid, og, run, spectral, sweep
 
-    for module in (run, spectral, mkid, og):
+    for module in (run, spectral, mkid, og, sweep):
         module.register(app)
 
 

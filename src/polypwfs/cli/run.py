@@ -55,8 +55,6 @@ def fail(message: str) -> None:
 
 
 def register(app: typer.Typer) -> None:
-    _study(app)
-
     @app.command("run")
     def run_cmd(
         config: Path = typer.Argument(..., help="YAML configuration file (or a preset name)"),
@@ -91,30 +89,3 @@ def register(app: typer.Typer) -> None:
 
 
 __all__ = ["register", "run_with_progress", "fail"]
-
-
-def _study(app: typer.Typer) -> None:
-    @app.command("study")
-    def study_cmd(
-        name: str = typer.Argument(..., help="study name: band_loops, og_tracking"),
-        out: Path = typer.Option(Path("study-out"), "--out", help="output folder (re-running resumes it)"),
-        size: str = typer.Option("full", "--size", help="full (the paper's system) or ci (the small demo system)"),
-    ) -> None:
-        """Run a study of the paper; one JSON per case, resumable; prints the results table."""
-        import json
-
-        from ..studies import get_study
-
-        if size not in ("full", "ci"):
-            fail(f"--size: must be 'full' or 'ci' (got {size!r})")
-        try:
-            study = get_study(name)
-        except ValueError as exc:
-            fail(str(exc))
-        with _progress() as progress:
-            task = progress.add_task(name, total=None)
-            results = study(out, size=size, progress=lambda k, d, n: progress.update(task, completed=d, total=n, description=f"{name}: {k}"))
-        from ..io import write_json
-
-        write_json(Path(out) / "results.json", results)
-        console.print(json.dumps(results, indent=1))

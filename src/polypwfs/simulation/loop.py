@@ -32,7 +32,7 @@ from ..wfs.pyramid import Pyramid
 from ..wfs.sensor import PolychromaticPWFS, spectral_sampling
 from .telemetry import TelemetryRecorder
 
-__all__ = ["AOSystem", "ClosedLoop", "LoopResult", "build", "run", "NOISE_FREE_RATE", "BLAS_THREADS"]
+__all__ = ["AOSystem", "ClosedLoop", "LoopResult", "build", "run", "needs_rebuild", "NOISE_FREE_RATE", "BLAS_THREADS"]
 
 BLAS_THREADS = 1
 """BLAS threads while building and running a loop. The parallel hot path (the pyramid) has its
@@ -63,6 +63,33 @@ def _source_rates(config: SystemConfig, bands, pupil: np.ndarray) -> np.ndarray:
     )
 
 
+_RESETTABLE = ("atmosphere.", "control.gain", "optical_gain.", "run.", "seed", "source.", "name")
+
+
+def needs_rebuild(key: str, config: SystemConfig) -> bool:
+    """Whether changing the dotted config field ``key`` needs :func:`build` again.
+
+    Telescope, pyramid, detector, DM/modes, frame rate, delay and calibration amplitude shape
+    the interaction matrices; turbulence, loop gain, optical-gain tracking, run length, seed and
+    the source (photon rates only, see :meth:`AOSystem.reset`) do not. The source's spectral
+    type does when each band is sampled at several wavelengths weighted by its spectrum.
+    """
+    if key == "source.spectral_type" and config.pyramid.wavelengths_per_band > 1:
+        return True
+    return not key.startswith(_RESETTABLE)
+
+
+def _draw_seeds(seed: int) -> dict[str, int]:
+    """The atmosphere, detector and photon-noise seeds drawn from a config seed."""
+    rng = np.random.default_rng(seed)
+    return {name: int(rng.integers(2**63)) for name in ("atmosphere", "detector", "noise")}
+
+
+def _photon_noise(config: SystemConfig) -> bool:
+    """Photon noise is on for a finite magnitude with ``detector.photon_noise``."""
+    return config.source.magnitude is not None and config.detector.photon_noise
+
+
 @dataclass
 class AOSystem:
     """Every component of one single-conjugate AO loop, built once from a configuration."""
@@ -86,17 +113,39 @@ class AOSystem:
         """Restart the loop from the same turbulence and noise: a fresh atmosphere from the
         recorded seed, zero DM, unit optical gains, equal weights, configured loop gains.
 
-        ``changes`` are dotted config updates that need no rebuild (``atmosphere.r0``,
-        ``atmosphere.L0``, wind, ``control.gain``, ``optical_gain.*``), e.g. to sweep r0 on one
-        calibrated system.
+        ``changes`` are dotted config updates that need no rebuild (see :func:`needs_rebuild`):
+        ``atmosphere.*``, ``control.gain``, ``optical_gain.*``, ``run.*``, ``seed`` and
+        ``source.*``, e.g. to sweep r0 or the guide-star magnitude on one calibrated system.
+
+        * ``seed`` draws the turbulence and photon-noise seeds exactly as :func:`build` draws
+          them from ``config.seed`` (the detector's bad-pixel draw, hardware, is kept), so
+          ``reset(seed=s)`` then ``run`` equals ``build(config with seed s)`` then ``run``.
+        * ``source.*`` (magnitude, spectral type, magnitude band, throughput) recomputes the
+          photon rates per band, the reference frames and the photon-noise switch
+          (``magnitude: null`` is noise-free; a number with ``detector.photon_noise`` is
+          noisy) and keeps the interaction matrices. The full-frame and slope signals are
+          flux-normalised per band, so with one wavelength per band and a linear detector the
+          matrices do not depend on the source; with an MKID (dead time, dark counts, band
+          leakage weighted by the spectrum) they stay those calibrated at build time, as on an
+          instrument whose interaction matrix is measured once. ``source.spectral_type`` with
+          ``pyramid.wavelengths_per_band > 1`` moves the simulated wavelengths and is refused.
         """
-        allowed = ("atmosphere.", "control.gain", "optical_gain.", "run.", "seed")
         for key in changes:
-            if not key.startswith(allowed):
+            if needs_rebuild(key, self.config):
                 raise ValueError(f"{key}: changing it needs a rebuild (use build(config))")
         if changes:
             self.config = self.config.updated(**changes)
         cfg = self.config
+        if "seed" in changes:
+            drawn = _draw_seeds(cfg.seed)
+            self.seeds.update(atmosphere=drawn["atmosphere"], noise=drawn["noise"])
+        if any(key.startswith("source.") for key in changes):
+            old = self.sensor
+            self.sensor = PolychromaticPWFS(
+                old.pyramid, old.detector, old.sampling,
+                _source_rates(cfg, old.sampling.bands, self.pupil), old.exposure,
+                signal=cfg.pyramid.signal, photon_noise=_photon_noise(cfg),
+            )
         self.atmosphere = Atmosphere.from_config(
             cfg.atmosphere, cfg.telescope, np.random.default_rng(self.seeds["atmosphere"])
         )
@@ -114,20 +163,27 @@ class AOSystem:
         return self.basis.n_modes
 
 
-def build(config: SystemConfig, *, progress: Callable[[str, int, int], None] | None = None) -> AOSystem:
+def build(
+    config: SystemConfig,
+    *,
+    progress: Callable[[str, int, int], None] | None = None,
+    n_threads: int | None = None,
+) -> AOSystem:
     """Build an :class:`AOSystem` from a validated configuration.
 
     ``progress(stage, done, total)`` is called during the slow steps (KL basis, calibration).
-    BLAS runs single-threaded throughout (see :data:`BLAS_THREADS`).
+    ``n_threads`` sizes the pyramid's thread pool (default: the cores, at most 8); the
+    pyramid's partial sums are added per thread, so results are bit-identical only between
+    runs with the same ``n_threads``. BLAS runs single-threaded throughout (see
+    :data:`BLAS_THREADS`).
     """
     with threadpool_limits(limits=BLAS_THREADS, user_api="blas"):
-        return _build(config, progress)
+        return _build(config, progress, n_threads)
 
 
-def _build(config: SystemConfig, progress: Callable[[str, int, int], None] | None) -> AOSystem:
+def _build(config: SystemConfig, progress: Callable[[str, int, int], None] | None, n_threads: int | None = None) -> AOSystem:
     t_start = _time.perf_counter()
     timings: dict[str, float] = {}
-    rng = np.random.default_rng(config.seed)
     tel, pyr_cfg = config.telescope, config.pyramid
     real = np.float32 if pyr_cfg.precision == "single" else np.float64
 
@@ -141,7 +197,7 @@ def _build(config: SystemConfig, progress: Callable[[str, int, int], None] | Non
     if progress:
         progress("KL basis", 1, 1)
 
-    seeds = {"atmosphere": int(rng.integers(2**63)), "detector": int(rng.integers(2**63)), "noise": int(rng.integers(2**63))}
+    seeds = _draw_seeds(config.seed)
     atmosphere = Atmosphere.from_config(config.atmosphere, tel, np.random.default_rng(seeds["atmosphere"]))
 
     bands = resolve_bands(pyr_cfg.bands, colour_case=pyr_cfg.colour_case)
@@ -157,16 +213,16 @@ def _build(config: SystemConfig, progress: Callable[[str, int, int], None] | Non
         pupil_separation=pyr_cfg.pupil_separation,
         field_stop=pyr_cfg.field_stop,
         precision=pyr_cfg.precision,
+        n_threads=n_threads,
     )
     detector = build_detector(
         config.detector, bands, sampling.wavelengths, pyramid.detector_shape,
         np.random.default_rng(seeds["detector"]),
     )
     exposure = 1.0 / config.control.frame_rate
-    noisy = config.source.magnitude is not None and config.detector.photon_noise
     sensor = PolychromaticPWFS(
         pyramid, detector, sampling, _source_rates(config, bands, pupil), exposure,
-        signal=pyr_cfg.signal, photon_noise=noisy,
+        signal=pyr_cfg.signal, photon_noise=_photon_noise(config),
     )
 
     # --- calibration: diffraction-limited push-pull through the same detector, all bands at once

@@ -1,0 +1,516 @@
+"""The sweep engine on dask.distributed: calibrate once per sensor, one atomic result per case.
+
+Driver (:func:`run_sweep`): expand the spec, skip the cases whose ``cases/<case-id>.nc`` is
+already there, group the others by the configuration fields that need a rebuild
+(:func:`polypwfs.simulation.loop.needs_rebuild`), submit one *prepare* task per group (build and
+calibrate, or load the built system from the content-addressed cache) and one task per case that
+depends on it, write each case's result as soon as it arrives, and rebuild ``results.nc`` from
+``cases/`` at the end.
+
+Worker (:func:`prepare_group`, :func:`run_case`): a built system is pickled once into
+``CACHE/systems/<key>.pkl`` (atomically) and kept in the worker process for the next case of
+the same group; every case starts from :meth:`AOSystem.reset` with the case's resettable fields
+and seed, so a case's result depends on its configuration only, never on which worker ran it or
+what ran before.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib
+import json
+import os
+import pickle
+import time
+import warnings
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import xarray as xr
+
+from ..io import atomic_path, save_dataset, write_json
+from .spec import ENGINE_VERSION, TASK_PREFIX, Case, SpecError, SweepSpec, expand_cases, load_spec, reference_config
+
+__all__ = ["run_sweep", "check_spec", "prepare_group", "run_case", "group_key", "build_config", "assemble_results", "TASKS", "TIMING_VARIABLES"]
+
+TASKS = {
+    "loop": "polypwfs.sweep.engine:_loop_task",
+    "og_band_edges": "polypwfs.studies.og_band_edges:band_edge_task",
+}
+"""Case tasks by name: the closed loop (default) and the studies' non-loop computations.
+A spec may also name any ``"package.module:function"`` called as ``function(config, params)``
+and returning a mapping of variable name -> number or ``xarray.DataArray``."""
+
+TIMING_VARIABLES = ("frames_per_s", "wall_s", "case_wall_s")
+"""Variables measuring the machine, not the physics: they differ between runs."""
+
+_SYSTEMS: dict[str, Any] = {}
+"""The built system of the current group in this worker process (one at a time)."""
+
+
+# --------------------------------------------------------------------------- grouping
+def _flatten(data: dict, prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in data.items():
+        if isinstance(value, dict):
+            out.update(_flatten(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
+
+
+def build_config(case_config, reference):
+    """The configuration a case's group is built with: the reference (base + ``set``) with the
+    case's fields that need a rebuild; every other field comes back with :meth:`AOSystem.reset`."""
+    from ..simulation.loop import needs_rebuild
+
+    ref, case = _flatten(reference.to_dict()), _flatten(case_config.to_dict())
+    rebuild = {k: v for k, v in case.items() if ref.get(k) != v and needs_rebuild(k, case_config)}
+    try:
+        return reference.updated(**rebuild)
+    except ValueError:
+        return case_config
+
+
+def group_key(config, n_threads: int) -> str:
+    """Content hash of a built system: its configuration (name aside), the pyramid's threads,
+    the engine and package versions."""
+    from .. import __version__
+
+    data = config.to_dict()
+    data.pop("name", None)
+    payload = json.dumps({"config": data, "threads": n_threads, "engine": ENGINE_VERSION, "version": __version__}, sort_keys=True)
+    return hashlib.sha256(payload.encode()).hexdigest()[:20]
+
+
+def _resets(config, system_config) -> dict[str, Any]:
+    """Dotted fields where ``config`` differs from the built system's (``name`` aside)."""
+    have = _flatten(system_config.to_dict())
+    return {k: v for k, v in _flatten(config.to_dict()).items() if k != "name" and have.get(k) != v}
+
+
+def _lut_grid(config) -> np.ndarray:
+    og = config.optical_gain
+    return np.geomspace(og.r0_min, og.r0_max, og.r0_points)
+
+
+# --------------------------------------------------------------------------- worker side
+def _load_system(path: Path) -> tuple[Any, str | None]:
+    """A pickled system, or (None, warning) when missing or unreadable."""
+    if not path.exists():
+        return None, None
+    try:
+        with open(path, "rb") as fh:
+            return pickle.load(fh), None
+    except Exception as exc:  # a truncated or foreign file: rebuild it
+        return None, f"cache: {path.name} is unreadable ({type(exc).__name__}); rebuilding it"
+
+
+def _system_for(info: dict) -> tuple[Any, bool, str | None]:
+    """The group's system in this process: memory, then the cache, else built here."""
+    from ..config import validate_config
+    from ..simulation.loop import build
+
+    key = info["key"]
+    if key in _SYSTEMS:
+        return _SYSTEMS[key], False, None
+    path = Path(info["path"])
+    system, warning = _load_system(path)
+    built = system is None
+    if built:
+        system = build(validate_config(info["config"]), n_threads=info["threads"])
+        try:
+            with atomic_path(path) as tmp:
+                tmp.write_bytes(pickle.dumps(system, protocol=pickle.HIGHEST_PROTOCOL))
+        except OSError as exc:  # a read-only or absent cache folder on this machine
+            warning = f"cache: cannot write {path} ({exc.strerror}); the system is kept in memory only"
+    _SYSTEMS.clear()  # one built system per worker process
+    _SYSTEMS[key] = system
+    return system, built, warning
+
+
+def prepare_group(info: dict, lut_configs: list[dict]) -> dict:
+    """Build and calibrate a group once (or load it from the cache), and its OG look-up tables.
+
+    Returns ``info`` plus ``built`` (a calibration ran), ``luts_built``, ``prepare_s``,
+    ``warning`` and ``error`` (one line when the build itself fails: the group's cases are then
+    recorded as failed with it).
+    """
+    from ..config import validate_config
+    from ..optical_gain.lut import load_or_build_lut, lut_key
+
+    t0 = time.perf_counter()
+    out = dict(info, built=False, luts_built=0, warning=None, error=None)
+    try:
+        system, out["built"], out["warning"] = _system_for(info)
+        lut_dir = Path(info["cache"]) / "luts"
+        for data in lut_configs:
+            cfg = validate_config(data)
+            grid = _lut_grid(cfg)
+            if not (lut_dir / f"og-lut-{lut_key(cfg, grid)}.nc").exists():
+                out["luts_built"] += 1
+            load_or_build_lut(cfg, grid, lut_dir, basis=system.basis)
+    except Exception as exc:
+        out["error"] = f"build: {_one_line(exc)}"
+    out["prepare_s"] = time.perf_counter() - t0
+    return out
+
+
+def _one_line(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return f"{type(exc).__name__}: {text[0] if text else ''}".rstrip(": ")
+
+
+def _import(path: str) -> Callable:
+    module, _, name = path.partition(":")
+    return getattr(importlib.import_module(module), name)
+
+
+def _compose(hooks: list[Callable]) -> Callable | None:
+    hooks = [h for h in hooks if h is not None]
+    if not hooks:
+        return None
+    if len(hooks) == 1:
+        return hooks[0]
+
+    def step_hook(*args) -> None:
+        for h in hooks:
+            h(*args)
+
+    return step_hook
+
+
+def _loop_task(system, config, payload: dict) -> tuple[dict, Any]:
+    """One closed loop on the group's system; variables and the telemetry."""
+    from ..optical_gain.compensation import OpticalGainCompensator
+    from ..optical_gain.lut import load_or_build_lut
+    from ..simulation.loop import run
+
+    system.reset(**_resets(config, system.config))
+    tracker = None
+    if config.optical_gain.tracking:  # attached as the demo and the studies attach it
+        lut = load_or_build_lut(config, _lut_grid(config), Path(payload["cache"]) / "luts", basis=system.basis)
+        tracker = OpticalGainCompensator(system, lut)
+    user = _import(payload["step"])(system, payload["coords"]) if payload["step"] else None
+    result = run(system, step_hook=_compose([tracker, user]))
+    s = result.summary
+    if not np.isfinite(s["residual_rms_nm"]):
+        raise FloatingPointError("loop diverged: the residual rms is not finite")
+    out: dict[str, Any] = {k: s[k] for k in ("strehl_k", "strehl_k_marechal", "residual_rms_nm", "frames_per_s", "wall_s", "frames")}
+    if tracker is not None:
+        t, r0 = np.array(tracker.record.time), np.array(tracker.record.r0)
+        keep = t > config.optical_gain.window  # the first window is still filling
+        out["r0_mean_m"] = float(np.mean(r0[keep])) if keep.any() else float("nan")
+        out["r0_std_m"] = float(np.std(r0[keep])) if keep.any() else float("nan")
+        out["r0_fits"] = int(keep.sum())
+    if "psd" in payload["save"] and result.psd is not None:
+        out["psd"] = xr.DataArray(result.psd, dims=["psd_frequency"], coords={"psd_frequency": result.psd_frequency},
+                                  attrs={"units": "m2 m2", "long_name": "residual OPD PSD, radially averaged"})
+    if "psf" in payload["save"]:
+        out["psf"] = xr.DataArray(result.psf, dims=["psf_y", "psf_x"],
+                                  attrs={"units": "Strehl", "sampling_lambda_over_d": result.psf_sampling})
+    telemetry = result.telemetry if "telemetry" in payload["save"] else None
+    return out, telemetry
+
+
+def run_case(payload: dict, group: dict | None) -> tuple[xr.Dataset, Any]:
+    """Compute one case; a case that raises comes back with ``status = 1`` and its error.
+
+    Returns the case's Dataset (scalars, ``psd``/``psf`` when saved; attributes: case id,
+    coordinates, seed, configuration, status, error) and its telemetry (or None).
+    """
+    from ..config import validate_config
+
+    t0 = time.perf_counter()
+    config = validate_config(payload["config"])
+    variables: dict[str, Any] = {}
+    telemetry, error, built, warning = None, None, False, None
+    try:
+        if group is not None and group.get("error"):
+            raise RuntimeError(group["error"])
+        if payload["task"] == "loop":
+            system, built, warning = _system_for(group)
+            variables, telemetry = _loop_task(system, config, payload)
+        else:
+            variables = dict(_import(TASKS.get(payload["task"], payload["task"]))(config, payload["params"]))
+    except Exception as exc:  # recorded, the sweep goes on
+        error = _one_line(exc)
+    ds = xr.Dataset()
+    for name, value in variables.items():
+        ds[name] = value if isinstance(value, xr.DataArray) else xr.DataArray(np.asarray(value))
+    ds["status"] = xr.DataArray(np.int8(error is not None), attrs={"flag_values": "0 1", "flag_meanings": "ok failed"})
+    ds["case_wall_s"] = xr.DataArray(time.perf_counter() - t0, attrs={"units": "s"})
+    ds.attrs.update(
+        case_id=payload["case_id"], coords=json.dumps(payload["coords"]), seed=int(config.seed),
+        config=config.to_yaml(), task=payload["task"], error=error or "", built_system=int(built),
+        warning=warning or "",
+    )
+    return ds, telemetry
+
+
+# --------------------------------------------------------------------------- driver side
+def _case_path(out: Path, case: Case) -> Path:
+    return out / "cases" / f"{case.case_id}.nc"
+
+
+def _read_case(path: Path) -> xr.Dataset | None:
+    try:
+        return xr.load_dataset(path, engine="h5netcdf")
+    except Exception:
+        return None
+
+
+def _coordinate(values: list[Any]) -> np.ndarray:
+    """SI numbers as floats (None -> NaN), lists as comma-joined strings, bools kept."""
+    if all(isinstance(v, bool) for v in values):
+        return np.array(values, bool)
+    if all(isinstance(v, (int, float)) and not isinstance(v, bool) or v is None for v in values):
+        return np.array([np.nan if v is None else float(v) for v in values])
+    return np.array([",".join(map(str, v)) if isinstance(v, (list, tuple)) else str(v) for v in values])
+
+
+def _axis_values(spec: SweepSpec, cases: list[Case], axis: str, position: int) -> list[Any]:
+    """The SI values along one axis, ordered by the axis index."""
+    values: dict[int, Any] = {}
+    for case in cases:
+        values.setdefault(case.index[position], case.si[axis])
+    return [values[i] for i in sorted(values)]
+
+
+def assemble_results(spec: SweepSpec, cases: list[Case], out: Path) -> xr.Dataset:
+    """``results.nc`` from ``cases/``: one Dataset with the spec's axes as dimensions.
+
+    Missing cases (not computed, or lost with their worker) are NaN with ``status = 1``.
+    """
+    dims = spec.dims
+    shape = [len(spec.grid[a]) for a in spec.grid] + ([len(next(iter(spec.zip.values())))] if spec.zip else []) + [spec.repeats]
+    loaded = {c.case_id: _read_case(_case_path(out, c)) for c in cases}
+    arrays: dict[str, np.ndarray] = {}
+    templates: dict[str, xr.DataArray] = {}
+    status = np.ones(shape, np.int8)
+    error = np.full(shape, "not computed", dtype=object)
+    case_ids = np.empty(shape, dtype=object)
+    for case in cases:
+        case_ids[case.index] = case.case_id
+        ds = loaded[case.case_id]
+        if ds is None:
+            continue
+        status[case.index] = int(ds["status"])
+        error[case.index] = ds.attrs.get("error", "")
+        for name, da in ds.data_vars.items():
+            if name == "status":
+                continue
+            if name not in arrays:
+                templates[name] = da
+                arrays[name] = np.full(shape + list(da.shape), np.nan)
+            if da.shape == templates[name].shape:
+                arrays[name][case.index] = da.values
+    result = xr.Dataset()
+    for name in sorted(arrays, key=lambda n: (n in ("psd", "psf"), n)):
+        t = templates[name]
+        coords = {d: t.coords[d].values for d in t.dims if d in t.coords}
+        result[name] = xr.DataArray(arrays[name], dims=dims + list(t.dims), coords=coords, attrs=t.attrs)
+    result["status"] = xr.DataArray(status, dims=dims, attrs={"flag_values": "0 1", "flag_meanings": "ok failed"})
+    result["error"] = xr.DataArray(error.astype(str), dims=dims)
+    result["case_id"] = xr.DataArray(case_ids.astype(str), dims=dims)
+    for position, axis in enumerate(spec.grid):
+        result.coords[dims[position]] = _coordinate(_axis_values(spec, cases, axis, position))
+    if spec.zip:
+        z = len(spec.grid)
+        for axis in spec.zip:
+            result.coords[axis.replace(".", "_")] = ("zip", _coordinate(_axis_values(spec, cases, axis, z)))
+    result.coords["repeat"] = np.arange(spec.repeats)
+    for name in result.coords:
+        if name.startswith(("atmosphere_", "telescope_")) and result[name].dtype.kind == "f":
+            result[name].attrs["units"] = "m" if name.rsplit("_", 1)[-1] in ("r0", "L0", "diameter") else ""
+    for name, unit in (("strehl_k", "1"), ("residual_rms_nm", "nm"), ("frames_per_s", "1/s"), ("wall_s", "s")):
+        if name in result:
+            result[name].attrs.setdefault("units", unit)
+    from .. import __version__
+
+    result.attrs.update(
+        name=spec.name, spec=spec.to_yaml(), task=spec.task, n_cases=len(cases),
+        n_failed=int(status.sum()), engine_version=ENGINE_VERSION, polypwfs_version=__version__,
+    )
+    return result
+
+
+def check_spec(spec: SweepSpec, root: Path) -> list[Case]:
+    """Expand the cases and import the task and the step hook, on the driver, before any work.
+
+    Raises :class:`SpecError` (one line naming the key).
+    """
+    cases = expand_cases(spec, root)
+    for key, target in (("task", TASKS.get(spec.task, spec.task)), ("hooks.step", spec.hooks.step)):
+        if target is None:
+            continue
+        if ":" not in target:
+            raise SpecError(f"{key}: unknown task {target!r} (available: {', '.join(TASKS)}, or 'package.module:function')")
+        try:
+            fn = _import(target)
+        except (ImportError, AttributeError) as exc:
+            raise SpecError(f"{key}: cannot import {target!r} ({_one_line(exc)})") from None
+        if not callable(fn):
+            raise SpecError(f"{key}: {target!r} is not callable")
+    return cases
+
+
+def _default_workers(threads_per_case: int) -> int:
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return max(1, cores // threads_per_case)
+
+
+def run_sweep(
+    spec: str | Path | dict | SweepSpec,
+    out: str | Path,
+    client=None,
+    *,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    cache: str | Path | None = None,
+    progress: Callable[[dict], None] | None = None,
+) -> xr.Dataset:
+    """Run a sweep and return ``results.nc`` as an :class:`xarray.Dataset`.
+
+    Parameters
+    ----------
+    spec : path to a YAML spec, a mapping, or a :class:`SweepSpec`
+    out : folder; ``out/cases/<case-id>.nc`` per case (existing ones are not recomputed),
+        ``out/results.nc``, ``out/summary.json``, ``out/spec.yaml``
+    client : dask.distributed.Client, optional
+        Run on the user's client. Otherwise ``scheduler`` (``tcp://HOST:PORT``) or a
+        ``LocalCluster`` of ``workers`` processes (default: one per core / threads_per_case),
+        one thread each.
+    cache : folder of the built systems and OG look-up tables (default ``out/cache``); on a
+        cluster it must be on a file system every worker sees, or each machine builds its own.
+    progress : callable, optional
+        Called with event mappings: ``{"event": "start", "total", "done", "dashboard"}``,
+        ``{"event": "case", "label", "status", "error", "done", "failed", "total"}``,
+        ``{"event": "warning", "message"}``.
+
+    The in-memory Dataset's ``attrs["summary"]`` (JSON) holds this invocation's counts: cases
+    computed, resumed, failed, calibrations, wall time; ``summary.json`` holds the same.
+    """
+    t_start = time.perf_counter()
+    spec, root = load_spec(spec)
+    cases = check_spec(spec, root)
+    out = Path(out).resolve()
+    cache_dir = Path(cache).resolve() if cache is not None else out / "cache"
+    (out / "cases").mkdir(parents=True, exist_ok=True)
+    with atomic_path(out / "spec.yaml") as tmp:
+        tmp.write_text(spec.to_yaml())
+    emit = progress or (lambda event: None)
+
+    todo: list[Case] = []
+    for case in cases:
+        path = _case_path(out, case)
+        if path.exists() and _read_case(path) is None:
+            emit({"event": "warning", "message": f"{path.name}: unreadable case file, computing the case again"})
+            path.unlink()
+        if not path.exists():
+            todo.append(case)
+    resumed = len(cases) - len(todo)
+    summary = {"cases": len(cases), "resumed": resumed, "computed": 0, "failed": 0, "calibrations": 0, "luts_built": 0}
+    emit({"event": "start", "total": len(cases), "done": resumed, "dashboard": None})
+    if todo:
+        summary.update(_compute(spec, root, todo, out, cache_dir, client, workers, scheduler, emit, len(cases), resumed))
+    results = assemble_results(spec, cases, out)
+    save_dataset(results, out / "results.nc")
+    summary["failed"] = int(results["status"].sum())
+    summary["wall_s"] = round(time.perf_counter() - t_start, 3)
+    write_json(out / "summary.json", summary)
+    results.attrs["summary"] = json.dumps(summary)
+    return results
+
+
+def _compute(spec, root, todo, out, cache_dir, client, workers, scheduler, emit, total, resumed) -> dict:
+    from contextlib import ExitStack
+
+    from dask.distributed import Client, LocalCluster, as_completed
+
+    reference = reference_config(spec, root)
+    threads = spec.threads_per_case
+    groups: dict[str, dict] = {}
+    members: dict[str, list[Case]] = {}
+    for case in todo:
+        if spec.task != "loop":
+            break
+        cfg = build_config(case.config, reference)
+        key = group_key(cfg, threads)
+        groups.setdefault(key, {"key": key, "config": cfg.to_dict(), "threads": threads, "cache": str(cache_dir),
+                                "path": str(cache_dir / "systems" / f"{key}.pkl")})
+        members.setdefault(key, []).append(case)
+    with ExitStack() as stack:
+        if client is None:
+            if scheduler:
+                client = stack.enter_context(Client(scheduler))
+            else:
+                import logging
+
+                n = workers or _default_workers(threads)
+                cluster = stack.enter_context(LocalCluster(
+                    n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
+                    silence_logs=logging.ERROR,
+                ))
+                client = stack.enter_context(Client(cluster))
+        emit({"event": "start", "total": total, "done": resumed, "dashboard": client.dashboard_link})
+        group_futures = {}
+        for key, info in groups.items():
+            luts, seen = [], set()
+            from ..optical_gain.lut import lut_key
+
+            for case in members[key]:
+                if case.config.optical_gain.tracking:
+                    lk = lut_key(case.config, _lut_grid(case.config))
+                    if lk not in seen:
+                        seen.add(lk)
+                        luts.append(case.config.to_dict())
+            group_futures[key] = client.submit(prepare_group, info, luts, key=f"polypwfs-prepare-{key}",
+                                               pure=False, retries=spec.retries)
+        case_futures = {}
+        group_of = {c.case_id: key for key, m in members.items() for c in m}
+        order = [c for key in members for c in members[key]] if groups else todo
+        for case in order:
+            key = group_of.get(case.case_id)
+            payload = {
+                "config": case.config.to_dict(), "params": case.params, "coords": case.si, "task": spec.task,
+                "step": spec.hooks.step, "save": list(spec.save), "case_id": case.case_id, "cache": str(cache_dir),
+            }
+            fut = client.submit(run_case, payload, group_futures.get(key), key=f"polypwfs-case-{case.case_id}",
+                                pure=False, retries=spec.retries)
+            case_futures[fut] = case
+        counts = {"computed": 0, "failed": 0, "calibrations": 0, "luts_built": 0}
+        done = resumed
+        for fut in as_completed(list(case_futures)):
+            case = case_futures.pop(fut)
+            try:
+                ds, telemetry = fut.result()
+            except Exception as exc:  # the worker died past the allowed failures, or similar
+                ds, telemetry = None, None
+                error = f"not computed: {_one_line(exc)}"
+            else:
+                save_dataset(ds, _case_path(out, case))
+                if telemetry is not None:
+                    save_dataset(telemetry, out / "telemetry" / f"{case.case_id}.nc")
+                error = ds.attrs["error"] or None
+                counts["calibrations"] += int(ds.attrs.get("built_system", 0))
+                if ds.attrs.get("warning"):
+                    emit({"event": "warning", "message": ds.attrs["warning"]})
+            fut.release()
+            done += 1
+            counts["computed"] += ds is not None
+            counts["failed"] += error is not None
+            emit({"event": "case", "label": case.label(), "case_id": case.case_id, "status": 1 if error else 0,
+                  "error": error, "done": done, "failed": counts["failed"], "total": total})
+        for key, fut in group_futures.items():
+            try:
+                info = fut.result()
+            except Exception as exc:
+                emit({"event": "warning", "message": f"group {key}: {_one_line(exc)}"})
+                continue
+            counts["calibrations"] += int(info["built"])
+            counts["luts_built"] += int(info["luts_built"])
+            if info["warning"]:
+                emit({"event": "warning", "message": info["warning"]})
+    return counts
