@@ -262,9 +262,11 @@ def _read_case(path: Path) -> xr.Dataset | None:
 
 
 def _coordinate(values: list[Any]) -> np.ndarray:
-    """SI numbers as floats (None -> NaN), lists as comma-joined strings, bools kept."""
+    """SI numbers as floats (None -> NaN), integers and bools kept, lists as comma-joined strings."""
     if all(isinstance(v, bool) for v in values):
         return np.array(values, bool)
+    if all(isinstance(v, int) and not isinstance(v, bool) for v in values):
+        return np.array(values, np.int64)
     if all(isinstance(v, (int, float)) and not isinstance(v, bool) or v is None for v in values):
         return np.array([np.nan if v is None else float(v) for v in values])
     return np.array([",".join(map(str, v)) if isinstance(v, (list, tuple)) else str(v) for v in values])
@@ -411,7 +413,7 @@ def run_sweep(
         if not path.exists():
             todo.append(case)
     resumed = len(cases) - len(todo)
-    summary = {"cases": len(cases), "resumed": resumed, "computed": 0, "failed": 0, "calibrations": 0, "luts_built": 0}
+    summary = {"cases": len(cases), "resumed": resumed, "computed": 0, "failed": 0, "calibrations": 0, "luts_built": 0, "prepare_s": 0.0}
     emit({"event": "start", "total": len(cases), "done": resumed, "dashboard": None})
     if todo:
         summary.update(_compute(spec, root, todo, out, cache_dir, client, workers, scheduler, emit, len(cases), resumed))
@@ -480,7 +482,7 @@ def _compute(spec, root, todo, out, cache_dir, client, workers, scheduler, emit,
             fut = client.submit(run_case, payload, group_futures.get(key), key=f"polypwfs-case-{case.case_id}",
                                 pure=False, retries=spec.retries)
             case_futures[fut] = case
-        counts = {"computed": 0, "failed": 0, "calibrations": 0, "luts_built": 0}
+        counts = {"computed": 0, "failed": 0, "calibrations": 0, "luts_built": 0, "prepare_s": 0.0}
         done = resumed
         for fut in as_completed(list(case_futures)):
             case = case_futures.pop(fut)
@@ -511,6 +513,7 @@ def _compute(spec, root, todo, out, cache_dir, client, workers, scheduler, emit,
                 continue
             counts["calibrations"] += int(info["built"])
             counts["luts_built"] += int(info["luts_built"])
+            counts["prepare_s"] = round(counts["prepare_s"] + info["prepare_s"], 3)
             if info["warning"]:
                 emit({"event": "warning", "message": info["warning"]})
     return counts
