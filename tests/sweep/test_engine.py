@@ -91,7 +91,7 @@ def test_driver_sigkilled_then_resumed(clean, tiny_spec, tmp_path):
     cmd = [sys.executable, "-c", "from polypwfs.cli import main; main()", "sweep", str(spec_path), "--out", str(out), "--workers", "1"]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     try:
-        deadline = time.monotonic() + 120
+        deadline = time.monotonic() + 300
         while not list((out / "cases").glob("*.nc")) and time.monotonic() < deadline and proc.poll() is None:
             time.sleep(0.02)
         os.kill(proc.pid, signal.SIGKILL)

@@ -71,3 +71,18 @@ def test_hook_and_task_imported_before_any_work(tmp_path):
     ):
         with pytest.raises(SpecError, match="^" + start):
             check_spec(*load_spec(spec))
+
+
+def test_study_help_lists_every_study_and_out_is_checked_first(tmp_path):
+    from polypwfs.cli import _register_all, app
+    from polypwfs.studies import STUDIES
+
+    _register_all()
+    res = CliRunner().invoke(app, ["study", "--help"], terminal_width=200)
+    assert res.exit_code == 0
+    for name in STUDIES:
+        assert name in res.output
+    not_a_folder = tmp_path / "file"
+    not_a_folder.write_text("x")
+    res = CliRunner().invoke(app, ["study", "band_loops", "--size", "ci", "--out", str(not_a_folder)])
+    assert res.exit_code == 2 and res.output.strip() == f"error: --out: {not_a_folder} exists and is not a folder"
