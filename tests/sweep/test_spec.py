@@ -75,14 +75,39 @@ def test_hook_and_task_imported_before_any_work(tmp_path):
 
 def test_study_help_lists_every_study_and_out_is_checked_first(tmp_path):
     from polypwfs.cli import _register_all, app
-    from polypwfs.studies import STUDIES
+    from polypwfs.studies import list_studies
 
     _register_all()
     res = CliRunner().invoke(app, ["study", "--help"], terminal_width=200)
     assert res.exit_code == 0
-    for name in STUDIES:
+    assert {"band_loops", "og_tracking", "og_band_edges"} <= set(list_studies())
+    for name in list_studies():
         assert name in res.output
     not_a_folder = tmp_path / "file"
     not_a_folder.write_text("x")
     res = CliRunner().invoke(app, ["study", "band_loops", "--size", "ci", "--out", str(not_a_folder)])
     assert res.exit_code == 2 and res.output.strip() == f"error: --out: {not_a_folder} exists and is not a folder"
+
+
+def test_function_studies_registered_the_old_way_still_run(tmp_path, monkeypatch):
+    import json
+
+    import polypwfs.studies as studies
+    from polypwfs.cli import _register_all, app
+
+    calls = []
+
+    def fake(out, *, size="full", progress=None):
+        calls.append(size)
+        progress("only", 1, 1)
+        return {"answer": 42}
+
+    catalogue = studies._catalogue()
+    monkeypatch.setattr(studies, "_catalogue", lambda: dict(catalogue, fake=("band_loops", "a function study")))
+    monkeypatch.setitem(studies.STUDIES, "fake", fake)
+    _register_all()
+    res = CliRunner().invoke(app, ["study", "fake", "--size", "ci", "--out", str(tmp_path / "o")])
+    assert res.exit_code == 0 and calls == ["ci"]
+    assert json.loads(res.stdout[res.stdout.index("{"):]) == {"answer": 42}
+    res = CliRunner().invoke(app, ["study", "fake", "--workers", "2", "--out", str(tmp_path / "o")])
+    assert res.exit_code == 2 and "is not a sweep" in res.output

@@ -149,14 +149,14 @@ def register(app: typer.Typer) -> None:
     @app.command("study", help="Run a study of the paper on the sweep engine; resumable; prints its results (JSON).")
     def study_cmd(
         name: str = typer.Argument(..., help=_study_help()),
-        out: Path = typer.Option(..., "--out", help="output folder (re-running resumes it)"),
+        out: Path = typer.Option(None, "--out", help="output folder (re-running resumes it) [required]"),
         size: str = typer.Option("full", "--size", help="full (the paper's system) or ci (the small demo system)"),
         workers: int = workers_opt,
         scheduler: str = scheduler_opt,
         cache: Path = cache_opt,
     ) -> None:
         from ..io import write_json
-        from ..studies import get_study
+        from ..studies import Study, get_study
 
         if size not in ("full", "ci"):
             fail(f"--size: must be 'full' or 'ci' (got {size!r})")
@@ -165,7 +165,16 @@ def register(app: typer.Typer) -> None:
         except ValueError as exc:
             fail(str(exc))
         _check_cluster(workers, scheduler)
+        if out is None:
+            fail("--out: required (the folder of the study's cases and results)")
         check_out(out)
+        if not isinstance(study, Study):  # a function study: it runs here, resumable through its own files
+            if workers is not None or scheduler is not None or cache is not None:
+                fail(f"--workers/--scheduler/--cache: study {name} is not a sweep; it runs in this process")
+            table = study(out, size=size, progress=lambda key, done, total: console.print(f"[{done}/{total}] {key}", highlight=False))
+            write_json(Path(out) / "results.json", table)
+            sys.stdout.write(json.dumps(table, indent=1) + "\n")
+            return
         with sweep_progress(name) as progress:
             table, results = study.run(out, size=size, workers=workers, scheduler=scheduler, cache=cache, progress=progress)
         write_json(Path(out) / "results.json", table)

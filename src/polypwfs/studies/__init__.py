@@ -12,7 +12,9 @@ Run from the command line: ``polypwfs study NAME --out DIR [--size ci|full] [--w
 
 from __future__ import annotations
 
+import ast
 import importlib
+import re
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -20,14 +22,21 @@ from typing import Callable
 
 import yaml
 
-__all__ = ["Study", "STUDIES", "get_study", "list_studies"]
+__all__ = ["Study", "STUDIES", "register", "get_study", "list_studies"]
 
-STUDIES: dict[str, str] = {
-    "band_loops": "K-band Strehl of single-band Z, H and polychromatic ZYJH loops at r0 = 8, 16 cm",
-    "og_tracking": "r0 tracking and Strehl with/without OG compensation, colour cases 2 and 4",
-    "og_band_edges": "band-edge optical-gain table (H13), one modulation angle vs 3 lambda/D everywhere",
-}
-"""Study name -> one-line description (each lives in ``polypwfs.studies.<name>``)."""
+STUDIES: dict[str, Callable] = {}
+"""Function studies registered with :func:`register` (filled as their modules are imported)."""
+
+
+def register(name: str):
+    """Decorator adding a function study ``fn(out, *, size="full", progress=None) -> dict`` (one
+    that is not a sweep: it runs in the calling process, resumable through its own files)."""
+
+    def deco(fn: Callable) -> Callable:
+        STUDIES[name] = fn
+        return fn
+
+    return deco
 
 
 @dataclass(frozen=True)
@@ -55,14 +64,41 @@ class Study:
         return self.run(out, size=size, **kwargs)[0]
 
 
+_REGISTER = re.compile(r"""^@register\(\s*["']([\w-]+)["']\s*\)""", re.M)
+
+
+def _catalogue() -> dict[str, tuple[str, str]]:
+    """Study name -> (module, one-line description), read from the sources without importing
+    them: sweep studies are the ``specs/NAME.yaml`` files (module ``NAME``), function studies
+    the ``@register("NAME")`` decorators."""
+    folder = resources.files("polypwfs.studies")
+    found: dict[str, tuple[str, str]] = {}
+    modules = {f.name[:-3]: f.read_text() for f in folder.iterdir() if f.name.endswith(".py") and not f.name.startswith("_")}
+    for f in (folder / "specs").iterdir():
+        name = f.name.removesuffix(".yaml")
+        if f.name.endswith(".yaml") and not name.endswith(".ci") and name in modules:
+            found[name] = (name, "sweep")
+    for module, text in modules.items():
+        for name in _REGISTER.findall(text):
+            found.setdefault(name, (module, "function"))
+    out = {}
+    for name, (module, kind) in sorted(found.items()):
+        doc = (ast.get_docstring(ast.parse(modules[module])) or "").strip().splitlines()
+        out[name] = (module, doc[0].rstrip(".") if doc else kind)
+    return out
+
+
 def list_studies() -> dict[str, str]:
-    """Registered studies and their descriptions."""
-    return dict(STUDIES)
+    """Every study and its one-line description."""
+    return {name: doc for name, (_, doc) in _catalogue().items()}
 
 
-def get_study(name: str) -> Study:
-    """A study by name."""
-    if name not in STUDIES:
-        raise ValueError(f"study: unknown study {name!r} (available: {', '.join(sorted(STUDIES))})")
-    module = importlib.import_module(f"{__name__}.{name}")
+def get_study(name: str) -> Study | Callable:
+    """A study by name: a :class:`Study` (sweep spec + analysis) or a registered function."""
+    catalogue = _catalogue()
+    if name not in catalogue:
+        raise ValueError(f"study: unknown study {name!r} (available: {', '.join(sorted(catalogue))})")
+    module = importlib.import_module(f"{__name__}.{catalogue[name][0]}")
+    if name in STUDIES:
+        return STUDIES[name]
     return Study(name, module.analyse)
