@@ -22,7 +22,7 @@ from ..config import SystemConfig
 from ..control.integrator import ModalIntegrator
 from ..optics.dm import DeformableMirror
 from ..optics.modes import ModalBasis, kl_basis
-from ..optics.psf import LongExposurePSF, residual_psd
+from ..optics.psf import LongExposurePSF, radial_average, residual_psd_2d
 from ..optics.pupil import pupil_from_config
 from ..reconstruction.calibration import InteractionMatrix, push_pull, reconstructors
 from ..reconstruction.polychromatic import combine, equal_weights
@@ -168,20 +168,27 @@ def build(
     *,
     progress: Callable[[str, int, int], None] | None = None,
     n_threads: int | None = None,
+    fft_backend: str | None = None,
 ) -> AOSystem:
     """Build an :class:`AOSystem` from a validated configuration.
 
     ``progress(stage, done, total)`` is called during the slow steps (KL basis, calibration).
     ``n_threads`` sizes the pyramid's thread pool (default: the cores, at most 8); the
     pyramid's partial sums are added per thread, so results are bit-identical only between
-    runs with the same ``n_threads``. BLAS runs single-threaded throughout (see
+    runs with the same ``n_threads``; likewise ``fft_backend`` (default: the first installed, see
+    :func:`polypwfs.optics.fourier.resolve_fft_backend`). BLAS runs single-threaded throughout (see
     :data:`BLAS_THREADS`).
     """
     with threadpool_limits(limits=BLAS_THREADS, user_api="blas"):
-        return _build(config, progress, n_threads)
+        return _build(config, progress, n_threads, fft_backend)
 
 
-def _build(config: SystemConfig, progress: Callable[[str, int, int], None] | None, n_threads: int | None = None) -> AOSystem:
+def _build(
+    config: SystemConfig,
+    progress: Callable[[str, int, int], None] | None,
+    n_threads: int | None = None,
+    fft_backend: str | None = None,
+) -> AOSystem:
     t_start = _time.perf_counter()
     timings: dict[str, float] = {}
     tel, pyr_cfg = config.telescope, config.pyramid
@@ -214,6 +221,7 @@ def _build(config: SystemConfig, progress: Callable[[str, int, int], None] | Non
         field_stop=pyr_cfg.field_stop,
         precision=pyr_cfg.precision,
         n_threads=n_threads,
+        fft_backend=fft_backend,
     )
     detector = build_detector(
         config.detector, bands, sampling.wavelengths, pyramid.detector_shape,
@@ -293,7 +301,11 @@ class ClosedLoop:
         self.settle = min(int(round(cfg.run.settle_time * cfg.control.frame_rate)), self.n_frames - 1)
         basis = system.basis
         self._real = system.reconstructor.dtype
-        self._modes = basis.modes.astype(self._real)  # (n_pupil_px, n_mode)
+        # the modes are DM shapes, modes = F @ to_commands with F the sparse influence matrix:
+        # the DM OPD as two small products moves 15x fewer bytes than the dense (n_pupil_px,
+        # n_mode) one (0.6 ms instead of 9 ms per frame at the paper configuration)
+        self._to_commands = basis.to_commands.astype(self._real)  # (n_act, n_mode)
+        self._influence = system.dm.influence.astype(self._real)  # (n_pupil_px, n_act), sparse
         self._idx = basis.pupil_indices
         self._w_pupil = basis.weights / basis.weights.sum()
         self._lam_k = cfg.run.metric_wavelength
@@ -316,7 +328,7 @@ class ClosedLoop:
             system.atmosphere.advance(self.dt)
         system.atmosphere.opd(out=self.residual)
         flat = self.residual.reshape(-1)
-        flat[self._idx] -= self._modes @ self.command.astype(self._real)
+        flat[self._idx] -= self._influence @ (self._to_commands @ self.command.astype(self._real))
         r = flat[self._idx]
         mean = float(self._w_pupil @ r)
         rms = float(np.sqrt(max(self._w_pupil @ (r * r) - mean * mean, 0.0)))
@@ -330,8 +342,9 @@ class ClosedLoop:
         self.recorder.record(c_band, c_poly, self.command, rms, strehl, photons)
         if t >= self.settle and (t - self.settle) % cfg.run.psf_every == 0:
             self.psf.add(self.residual)
-            self._psd_freq, p = residual_psd(self.residual, system.pupil, cfg.telescope.pixel_scale)
-            self._psd_sum = p if self._psd_sum is None else self._psd_sum + p
+            # 2-D periodograms summed, radially averaged once in result() (the average is linear)
+            self._psd_freq, p = residual_psd_2d(self.residual, system.pupil, cfg.telescope.pixel_scale)
+            self._psd_sum = p if self._psd_sum is None else np.add(self._psd_sum, p, out=self._psd_sum)
             self._psd_count += 1
         self.command = system.integrator.step(c_poly).copy()
         self.t += 1
@@ -357,13 +370,16 @@ class ClosedLoop:
             **{k: float(v) for k, v in system.timings.items()},
         }
         telemetry = rec.to_dataset(attrs={"config": cfg.to_yaml(), "seed": int(cfg.seed), "name": cfg.name})
+        psd_frequency = psd = None
+        if self._psd_sum is not None:
+            psd_frequency, psd = radial_average(self._psd_freq, self._psd_sum / self._psd_count)
         return LoopResult(
             telemetry=telemetry,
             summary=summary,
             psf=self.psf.mean(),
             psf_sampling=1.0 / cfg.run.psf_oversampling,
-            psd_frequency=self._psd_freq,
-            psd=self._psd_sum / max(self._psd_count, 1) if self._psd_sum is not None else None,
+            psd_frequency=psd_frequency,
+            psd=psd,
             frames=np.array(system.sensor.last_frames),
         )
 

@@ -30,7 +30,7 @@ import numpy as np
 import xarray as xr
 
 from ..io import atomic_path, save_dataset, write_json
-from .spec import ENGINE_VERSION, TASK_PREFIX, Case, SpecError, SweepSpec, expand_cases, load_spec, reference_config
+from .spec import ENGINE_VERSION, TASK_PREFIX, Case, SpecError, SweepSpec, expand_cases, fft_backend, load_spec, reference_config
 
 __all__ = ["run_sweep", "check_spec", "prepare_group", "run_case", "group_key", "build_config", "assemble_results", "TASKS", "TIMING_VARIABLES"]
 
@@ -73,14 +73,14 @@ def build_config(case_config, reference):
         return case_config
 
 
-def group_key(config, n_threads: int) -> str:
-    """Content hash of a built system: its configuration (name aside), the pyramid's threads,
-    the engine and package versions."""
+def group_key(config, n_threads: int, fft: str) -> str:
+    """Content hash of a built system: its configuration (name aside), the pyramid's threads and
+    FFT library, the engine and package versions."""
     from .. import __version__
 
     data = config.to_dict()
     data.pop("name", None)
-    payload = json.dumps({"config": data, "threads": n_threads, "engine": ENGINE_VERSION, "version": __version__}, sort_keys=True)
+    payload = json.dumps({"config": data, "threads": n_threads, "fft": fft, "engine": ENGINE_VERSION, "version": __version__}, sort_keys=True)
     return hashlib.sha256(payload.encode()).hexdigest()[:20]
 
 
@@ -119,7 +119,7 @@ def _system_for(info: dict) -> tuple[Any, bool, str | None]:
     system, warning = _load_system(path)
     built = system is None
     if built:
-        system = build(validate_config(info["config"]), n_threads=info["threads"])
+        system = build(validate_config(info["config"]), n_threads=info["threads"], fft_backend=info["fft"])
         try:
             with atomic_path(path) as tmp:
                 tmp.write_bytes(pickle.dumps(system, protocol=pickle.HIGHEST_PROTOCOL))
@@ -432,15 +432,15 @@ def _compute(spec, root, todo, out, cache_dir, client, workers, scheduler, emit,
     from dask.distributed import Client, LocalCluster, as_completed
 
     reference = reference_config(spec, root)
-    threads = spec.threads_per_case
+    threads, fft = spec.threads_per_case, fft_backend(spec)
     groups: dict[str, dict] = {}
     members: dict[str, list[Case]] = {}
     for case in todo:
         if spec.task != "loop":
             break
         cfg = build_config(case.config, reference)
-        key = group_key(cfg, threads)
-        groups.setdefault(key, {"key": key, "config": cfg.to_dict(), "threads": threads, "cache": str(cache_dir),
+        key = group_key(cfg, threads, fft)
+        groups.setdefault(key, {"key": key, "config": cfg.to_dict(), "threads": threads, "fft": fft, "cache": str(cache_dir),
                                 "path": str(cache_dir / "systems" / f"{key}.pkl")})
         members.setdefault(key, []).append(case)
     with ExitStack() as stack:

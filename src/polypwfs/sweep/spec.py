@@ -79,6 +79,7 @@ class SweepSpec(BaseModel):
     save: list[Literal["summary", "psd", "psf", "telemetry"]] = Field(default_factory=lambda: ["summary"])
     task: str = "loop"
     threads_per_case: int = Field(1, ge=1, le=64)
+    fft_backend: str | None = None
     retries: int = Field(2, ge=0, le=20)
 
     @model_validator(mode="after")
@@ -108,6 +109,11 @@ class SweepSpec(BaseModel):
         for axis in self.same_turbulence:
             if axis not in self.axes:
                 raise ValueError(f"same_turbulence: {axis!r} is not an axis (axes: {', '.join(self.axes) or 'none'})")
+        if self.fft_backend is not None:
+            from ..optics.fourier import FFT_BACKENDS
+
+            if self.fft_backend not in FFT_BACKENDS:
+                raise ValueError(f"fft_backend: must be one of {', '.join(FFT_BACKENDS)} (got {self.fft_backend!r})")
         if self.task == "loop" and any(a.startswith(TASK_PREFIX) for a in self.axes):
             bad = next(a for a in self.axes if a.startswith(TASK_PREFIX))
             raise ValueError(f"grid.{bad}: task parameters need a task other than 'loop'")
@@ -238,6 +244,14 @@ def _short(value: Any) -> str:
     return str(value)
 
 
+def fft_backend(spec: SweepSpec) -> str:
+    """The pyramid's FFT library for every case: the spec's, else the first installed on the
+    driver (results agree between libraries to 1e-5 only, so it is part of a case's identity)."""
+    from ..optics.fourier import resolve_fft_backend
+
+    return resolve_fft_backend(spec.fft_backend)
+
+
 def reference_config(spec: SweepSpec, root: Path) -> SystemConfig:
     """The base configuration with ``set``, the hooks and the spec's seed applied."""
     base = _base_config(spec, root)
@@ -313,7 +327,7 @@ def expand_cases(spec: SweepSpec, root: Path | None = None) -> list[Case]:
                 ident = _canonical({
                     "config": case_cfg.to_dict(), "task": spec.task, "params": params,
                     "step": spec.hooks.step, "save": sorted(set(spec.save)),
-                    "threads": spec.threads_per_case, "engine": ENGINE_VERSION,
+                    "threads": spec.threads_per_case, "fft": fft_backend(spec), "engine": ENGINE_VERSION,
                 })
                 case_id = hashlib.sha256(ident.encode()).hexdigest()[:20]
                 index = tuple(gi) + ((zi,) if spec.zip else ()) + (r,)
