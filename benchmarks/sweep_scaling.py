@@ -1,6 +1,6 @@
 """Sweep engine scaling: 8 demo cases in 2 sensor groups on 1 and on 2 dask workers.
 
-The ``demo`` system (4 m, 80 px pupil, 100 KL modes, 500 Hz, noise-free, no OG tracking) with two
+The ``demo`` system (4 m, 80 px pupil, 100 KL modes, 500 Hz, made noise-free with the ideal detector, no OG tracking) with two
 sensors of equal cost, Z+Y and J+H (two calibrations), times r0 = 8, 10, 12, 16 cm (reset, no
 rebuild), 0.5 s (250 frames) per case. Each run starts from an empty output folder and an empty
 cache, on a LocalCluster started beforehand (1 thread per worker), so the wall times hold the
@@ -25,7 +25,7 @@ from pathlib import Path
 SPEC = {
     "name": "sweep_scaling",
     "base": "demo",
-    "set": {"run.duration": "0.5 s", "run.settle_time": "0.1 s", "optical_gain.tracking": False, "optical_gain.compensation": False},
+    "set": {"source.magnitude": None, "detector.kind": "ideal", "run.duration": "0.5 s", "run.settle_time": "0.1 s", "optical_gain.tracking": False, "optical_gain.compensation": False},
     "grid": {"pyramid.bands": [["Z", "Y"], ["J", "H"]], "atmosphere.r0": ["8 cm", "10 cm", "12 cm", "16 cm"]},
 }
 

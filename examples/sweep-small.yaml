@@ -4,7 +4,7 @@
 # system, noise-free, 0.2 s (100 frames) per case; results in sweep-out/results.nc.
 name: sweep-small
 base: demo
-set: {run.duration: 0.2 s, run.settle_time: 0.05 s, dm.n_modes: 50}
+set: {source.magnitude: null, detector.kind: ideal, run.duration: 0.2 s, run.settle_time: 0.05 s, dm.n_modes: 50}
 grid:
   pyramid.bands: [[H], [Z, Y, J, H]]
   atmosphere.r0: [8 cm, 16 cm]

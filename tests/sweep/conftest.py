@@ -2,6 +2,8 @@ import pytest
 
 # A tiny demo-based sweep: 2 sensors (H; J+H) x 2 r0, 10 KL modes, 20 frames per case.
 TINY_SET = {
+    "source.magnitude": None,  # the demo preset is photon-noisy through the MKID; noise-free here
+    "detector.kind": "ideal",
     "dm.n_modes": 10,
     "run.duration": "0.04 s",
     "run.settle_time": "0.01 s",

@@ -7,6 +7,7 @@ from polypwfs.config import load_preset
 from polypwfs.simulation.loop import build, run
 
 SMALL = {
+    "source.magnitude": None, "detector.kind": "ideal",  # flux-normalised, linear: the IM is source-free
     "dm.n_modes": 10, "run.duration": "0.03 s", "run.settle_time": "0.01 s", "pyramid.bands": ["J", "H"],
     "optical_gain.tracking": False, "optical_gain.compensation": False,
 }

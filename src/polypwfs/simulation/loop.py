@@ -20,6 +20,7 @@ from threadpoolctl import threadpool_limits
 from ..atmosphere.screens import Atmosphere
 from ..config import SystemConfig
 from ..control.integrator import ModalIntegrator
+from ..optics.adc import AtmosphericDispersion
 from ..optics.dm import DeformableMirror
 from ..optics.modes import ModalBasis, kl_basis
 from ..optics.psf import LongExposurePSF, radial_average, residual_psd_2d
@@ -28,7 +29,7 @@ from ..reconstruction.calibration import InteractionMatrix, push_pull, reconstru
 from ..reconstruction.polychromatic import combine, equal_weights
 from ..spectral.bands import resolve_bands
 from ..wfs.mkid import build_detector
-from ..wfs.pyramid import Pyramid
+from ..wfs.pyramid import Pyramid, pyramid_optics
 from ..wfs.sensor import PolychromaticPWFS, spectral_sampling
 from .telemetry import TelemetryRecorder
 
@@ -63,15 +64,16 @@ def _source_rates(config: SystemConfig, bands, pupil: np.ndarray) -> np.ndarray:
     )
 
 
-_RESETTABLE = ("atmosphere.", "control.gain", "optical_gain.", "run.", "seed", "source.", "name")
+_RESETTABLE = ("atmosphere.", "control.gain", "optical_gain.", "run.", "seed", "source.", "adc.", "name")
 
 
 def needs_rebuild(key: str, config: SystemConfig) -> bool:
     """Whether changing the dotted config field ``key`` needs :func:`build` again.
 
     Telescope, pyramid, detector, DM/modes, frame rate, delay and calibration amplitude shape
-    the interaction matrices; turbulence, loop gain, optical-gain tracking, run length, seed and
-    the source (photon rates only, see :meth:`AOSystem.reset`) do not. The source's spectral
+    the interaction matrices; turbulence, loop gain, optical-gain tracking, run length, seed,
+    the ADC (applied after calibration) and the source (photon rates only, see
+    :meth:`AOSystem.reset`) do not. The source's spectral
     type does when each band is sampled at several wavelengths weighted by its spectrum.
     """
     if key == "source.spectral_type" and config.pyramid.wavelengths_per_band > 1:
@@ -108,14 +110,16 @@ class AOSystem:
     rng: np.random.Generator
     seeds: dict = field(default_factory=dict)
     timings: dict = field(default_factory=dict)
+    dispersion: AtmosphericDispersion | None = None  # residual dispersion on the sensing path (config.adc)
 
     def reset(self, **changes) -> None:
         """Restart the loop from the same turbulence and noise: a fresh atmosphere from the
         recorded seed, zero DM, unit optical gains, equal weights, configured loop gains.
 
         ``changes`` are dotted config updates that need no rebuild (see :func:`needs_rebuild`):
-        ``atmosphere.*``, ``control.gain``, ``optical_gain.*``, ``run.*``, ``seed`` and
-        ``source.*``, e.g. to sweep r0 or the guide-star magnitude on one calibrated system.
+        ``atmosphere.*``, ``control.gain``, ``optical_gain.*``, ``run.*``, ``seed``,
+        ``source.*`` and ``adc.*``, e.g. to sweep r0, the guide-star magnitude or the zenith
+        angle on one calibrated system. The ADC is reset to its configured rotation.
 
         * ``seed`` draws the turbulence and photon-noise seeds exactly as :func:`build` draws
           them from ``config.seed`` (the detector's bad-pixel draw, hardware, is kept), so
@@ -153,6 +157,11 @@ class AOSystem:
         self.integrator = ModalIntegrator(self.n_modes, cfg.control.gain, cfg.control.delay)
         self.optical_gains[...] = 1.0
         self.weights[...] = equal_weights(*self.weights.shape)
+        self.dispersion = AtmosphericDispersion.from_config(cfg.adc) if cfg.adc.enabled else None
+        if self.dispersion is not None:
+            self.dispersion.apply(self.sensor.pyramid, cfg.telescope.diameter)
+        else:
+            self.sensor.pyramid.set_psf_offsets(np.zeros((self.sensor.pyramid.n_wavelengths, 2)))
 
     @property
     def band_names(self) -> tuple[str, ...]:
@@ -222,6 +231,7 @@ def _build(
         precision=pyr_cfg.precision,
         n_threads=n_threads,
         fft_backend=fft_backend,
+        **pyramid_optics(pyr_cfg),
     )
     detector = build_detector(
         config.detector, bands, sampling.wavelengths, pyramid.detector_shape,
@@ -242,6 +252,10 @@ def _build(
     interaction = InteractionMatrix(matrix, sampling.band_names, sampling.band_wavelengths, config.control.calibration_amplitude)
     recon = reconstructors(matrix).astype(real)
     timings["calibration_s"] = _time.perf_counter() - t0
+    # on sky: each sensing wavelength's PSF moves by the ADC's residual dispersion (calibrated without)
+    dispersion = AtmosphericDispersion.from_config(config.adc) if config.adc.enabled else None
+    if dispersion is not None:
+        dispersion.apply(pyramid, tel.diameter)
 
     n_band, n_mode = len(bands), basis.n_modes
     integrator = ModalIntegrator(n_mode, config.control.gain, config.control.delay)
@@ -261,6 +275,7 @@ def _build(
         rng=np.random.default_rng(seeds["noise"]),
         seeds=seeds,
         timings=timings,
+        dispersion=dispersion,
     )
 
 

@@ -1,7 +1,7 @@
 # og_tracking on the small demo system (the test suite runs it).
 name: og_tracking
 base: demo
-set: {optical_gain.method: lsq, optical_gain.window: 0.2 s, optical_gain.update_period: 0.1 s, run.duration: 0.6 s, run.settle_time: 0.1 s}
+set: {source.magnitude: null, detector.kind: ideal, optical_gain.method: lsq, optical_gain.window: 0.2 s, optical_gain.update_period: 0.1 s, run.duration: 0.6 s, run.settle_time: 0.1 s}
 hooks: {og_tracking: true}
 grid:
   pyramid.colour_case: [2, 4]
