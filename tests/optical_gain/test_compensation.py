@@ -19,6 +19,8 @@ from polypwfs.simulation.loop import build, run
 R0 = 0.08  # the demo preset's r0 [m]
 
 BASE = {
+    "source.magnitude": None,  # noise-free (the demo preset has photon noise through the MKID)
+    "detector.kind": "ideal",
     "dm.n_modes": 60,
     "run.duration": "0.8 s",
     "run.settle_time": "0.1 s",

@@ -94,8 +94,13 @@ def test_demo_runs_through_the_mkid_with_photon_noise(demo):
     # 0.88-0.90 of it in every band. A QE, leakage or photometry error of >= 10% leaves [0.8, 1].
     ratio = photons.mean(axis=0) / predicted
     assert np.all((ratio > 0.8) & (ratio < 1.0)), ratio
-    # photon noise: frame-to-frame scatter at least the Poisson sqrt(N) of each band
-    assert np.all(photons.std(axis=0) >= 0.9 * np.sqrt(photons.mean(axis=0)))
+    # photon noise: the frame-to-frame variance is at least the Poisson variance (= the mean) of
+    # each band (closed-loop flux changes only add to it). The sample variance of n Gaussian-like
+    # draws scatters by sqrt(2 / (n - 1)) relative: allow 4 of those (0.33 at n = 300); a
+    # noise-free or normalised frame (variance << mean) still fails by orders of magnitude.
+    n = photons.shape[0]
+    fano = photons.var(axis=0, ddof=1) / photons.mean(axis=0)
+    assert np.all(fano >= 1 - 4 * np.sqrt(2 / (n - 1))), fano
 
 
 def test_tracking_and_compensation(demo):

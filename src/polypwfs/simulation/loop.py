@@ -33,7 +33,7 @@ from ..wfs.pyramid import Pyramid, pyramid_optics
 from ..wfs.sensor import PolychromaticPWFS, spectral_sampling
 from .telemetry import TelemetryRecorder
 
-__all__ = ["AOSystem", "ClosedLoop", "LoopResult", "build", "run", "NOISE_FREE_RATE", "BLAS_THREADS"]
+__all__ = ["AOSystem", "ClosedLoop", "LoopResult", "build", "run", "needs_rebuild", "NOISE_FREE_RATE", "BLAS_THREADS"]
 
 BLAS_THREADS = 1
 """BLAS threads while building and running a loop. The parallel hot path (the pyramid) has its
@@ -64,6 +64,45 @@ def _source_rates(config: SystemConfig, bands, pupil: np.ndarray) -> np.ndarray:
     )
 
 
+_RESETTABLE = ("atmosphere.", "control.gain", "control.optimise_gains", "optical_gain.", "run.", "seed", "source.", "adc.", "name")
+
+
+def needs_rebuild(key: str, config: SystemConfig) -> bool:
+    """Whether changing the dotted config field ``key`` needs :func:`build` again.
+
+    Telescope, pyramid, detector, DM/modes, frame rate, delay and calibration amplitude shape
+    the interaction matrices; turbulence, loop gain, optical-gain tracking, run length, seed,
+    the ADC (applied after calibration) and the source (photon rates only, see
+    :meth:`AOSystem.reset`) do not. The source's spectral
+    type does when each band is sampled at several wavelengths weighted by its spectrum.
+    """
+    if key == "source.spectral_type" and _several_wavelengths_per_band(config):
+        return True
+    return not key.startswith(_RESETTABLE)
+
+
+def _several_wavelengths_per_band(config: SystemConfig) -> bool:
+    """Whether any band is simulated at more than one wavelength (weighted by the spectrum)."""
+    from ..wfs.sensor import default_wavelengths_per_band
+
+    per_band = config.pyramid.wavelengths_per_band
+    if per_band is not None:
+        return per_band > 1
+    bands = resolve_bands(config.pyramid.bands, colour_case=config.pyramid.colour_case)
+    return any(default_wavelengths_per_band(band) > 1 for band in bands)
+
+
+def _draw_seeds(seed: int) -> dict[str, int]:
+    """The atmosphere, detector and photon-noise seeds drawn from a config seed."""
+    rng = np.random.default_rng(seed)
+    return {name: int(rng.integers(2**63)) for name in ("atmosphere", "detector", "noise")}
+
+
+def _photon_noise(config: SystemConfig) -> bool:
+    """Photon noise is on for a finite magnitude with ``detector.photon_noise``."""
+    return config.source.magnitude is not None and config.detector.photon_noise
+
+
 @dataclass
 class AOSystem:
     """Every component of one single-conjugate AO loop, built once from a configuration."""
@@ -90,22 +129,41 @@ class AOSystem:
         """Restart the loop from the same turbulence and noise: a fresh atmosphere from the
         recorded seed, zero DM, unit optical gains, equal weights, configured loop gains.
 
-        ``changes`` are dotted config updates that need no rebuild (``atmosphere.r0``,
-        ``atmosphere.L0``, wind, ``control.gain``, ``control.optimise_gains``,
-        ``optical_gain.*``, ``adc.*``), e.g. to sweep r0 or the zenith angle on one calibrated
-        system. The ADC is reset to its configured rotation. ``seed`` reseeds the turbulence and
-        the photon noise exactly as :func:`build` derives them from ``config.seed``; the detector
-        keeps the pixel maps it was built with (dead and hot pixels need a rebuild to change).
+        ``changes`` are dotted config updates that need no rebuild (see :func:`needs_rebuild`):
+        ``atmosphere.*``, ``control.gain``, ``control.optimise_gains``, ``optical_gain.*``, ``run.*``, ``seed``,
+        ``source.*`` and ``adc.*``, e.g. to sweep r0, the guide-star magnitude or the zenith
+        angle on one calibrated system. The ADC is reset to its configured rotation.
+
+        * ``seed`` draws the turbulence and photon-noise seeds exactly as :func:`build` draws
+          them from ``config.seed`` (the detector's bad-pixel draw, hardware, is kept), so
+          ``reset(seed=s)`` then ``run`` equals ``build(config with seed s)`` then ``run``.
+        * ``source.*`` (magnitude, spectral type, magnitude band, throughput) recomputes the
+          photon rates per band, the reference frames and the photon-noise switch
+          (``magnitude: null`` is noise-free; a number with ``detector.photon_noise`` is
+          noisy) and keeps the interaction matrices. The full-frame and slope signals are
+          flux-normalised per band, so with one wavelength per band and a linear detector the
+          matrices do not depend on the source; with an MKID (dead time, dark counts, band
+          leakage weighted by the spectrum) they stay those calibrated at build time, as on an
+          instrument whose interaction matrix is measured once. ``source.spectral_type`` when a
+          band is simulated at several wavelengths (weighted by the spectrum) moves them and is
+          refused.
         """
-        allowed = ("atmosphere.", "control.gain", "control.optimise_gains", "optical_gain.", "run.", "seed", "adc.")
         for key in changes:
-            if not key.startswith(allowed):
+            if needs_rebuild(key, self.config):
                 raise ValueError(f"{key}: changing it needs a rebuild (use build(config))")
         if changes:
             self.config = self.config.updated(**changes)
         cfg = self.config
         if "seed" in changes:
-            self.seeds.update(_derive_seeds(cfg.seed))
+            drawn = _draw_seeds(cfg.seed)
+            self.seeds.update(atmosphere=drawn["atmosphere"], noise=drawn["noise"])
+        if any(key.startswith("source.") for key in changes):
+            old = self.sensor
+            self.sensor = PolychromaticPWFS(
+                old.pyramid, old.detector, old.sampling,
+                _source_rates(cfg, old.sampling.bands, self.pupil), old.exposure,
+                signal=cfg.pyramid.signal, photon_noise=_photon_noise(cfg),
+            )
         self.atmosphere = Atmosphere.from_config(
             cfg.atmosphere, cfg.telescope, np.random.default_rng(self.seeds["atmosphere"])
         )
@@ -153,23 +211,32 @@ class AOSystem:
         return self.basis.n_modes
 
 
-def build(config: SystemConfig, *, progress: Callable[[str, int, int], None] | None = None) -> AOSystem:
+def build(
+    config: SystemConfig,
+    *,
+    progress: Callable[[str, int, int], None] | None = None,
+    n_threads: int | None = None,
+    fft_backend: str | None = None,
+) -> AOSystem:
     """Build an :class:`AOSystem` from a validated configuration.
 
     ``progress(stage, done, total)`` is called during the slow steps (KL basis, calibration).
-    BLAS runs single-threaded throughout (see :data:`BLAS_THREADS`).
+    ``n_threads`` sizes the pyramid's thread pool (default: the cores, at most 8); the
+    pyramid's partial sums are added per thread, so results are bit-identical only between
+    runs with the same ``n_threads``; likewise ``fft_backend`` (default: the first installed, see
+    :func:`polypwfs.optics.fourier.resolve_fft_backend`). BLAS runs single-threaded throughout (see
+    :data:`BLAS_THREADS`).
     """
     with threadpool_limits(limits=BLAS_THREADS, user_api="blas"):
-        return _build(config, progress)
+        return _build(config, progress, n_threads, fft_backend)
 
 
-def _derive_seeds(seed: int) -> dict[str, int]:
-    """Seeds of the turbulence, the detector maps and the photon noise from ``config.seed``."""
-    rng = np.random.default_rng(seed)
-    return {"atmosphere": int(rng.integers(2**63)), "detector": int(rng.integers(2**63)), "noise": int(rng.integers(2**63))}
-
-
-def _build(config: SystemConfig, progress: Callable[[str, int, int], None] | None) -> AOSystem:
+def _build(
+    config: SystemConfig,
+    progress: Callable[[str, int, int], None] | None,
+    n_threads: int | None = None,
+    fft_backend: str | None = None,
+) -> AOSystem:
     t_start = _time.perf_counter()
     timings: dict[str, float] = {}
     tel, pyr_cfg = config.telescope, config.pyramid
@@ -185,7 +252,7 @@ def _build(config: SystemConfig, progress: Callable[[str, int, int], None] | Non
     if progress:
         progress("KL basis", 1, 1)
 
-    seeds = _derive_seeds(config.seed)
+    seeds = _draw_seeds(config.seed)
     atmosphere = Atmosphere.from_config(config.atmosphere, tel, np.random.default_rng(seeds["atmosphere"]))
 
     bands = resolve_bands(pyr_cfg.bands, colour_case=pyr_cfg.colour_case)
@@ -201,6 +268,8 @@ def _build(config: SystemConfig, progress: Callable[[str, int, int], None] | Non
         pupil_separation=pyr_cfg.pupil_separation,
         field_stop=pyr_cfg.field_stop,
         precision=pyr_cfg.precision,
+        n_threads=n_threads,
+        fft_backend=fft_backend,
         **pyramid_optics(pyr_cfg),
     )
     detector = build_detector(
@@ -208,10 +277,9 @@ def _build(config: SystemConfig, progress: Callable[[str, int, int], None] | Non
         np.random.default_rng(seeds["detector"]),
     )
     exposure = 1.0 / config.control.frame_rate
-    noisy = config.source.magnitude is not None and config.detector.photon_noise
     sensor = PolychromaticPWFS(
         pyramid, detector, sampling, _source_rates(config, bands, pupil), exposure,
-        signal=pyr_cfg.signal, photon_noise=noisy,
+        signal=pyr_cfg.signal, photon_noise=_photon_noise(config),
     )
 
     # --- calibration: diffraction-limited push-pull through the same detector, all bands at once

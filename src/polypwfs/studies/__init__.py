@@ -1,24 +1,36 @@
-"""Studies: one module per figure or table of the paper, registered by name.
+"""Studies: one per figure or table of the paper, each a sweep spec plus its analysis.
 
-Each study is a function ``study(out: Path, *, size: str = "full", progress=None) -> dict``
-that writes one JSON file per case into ``out`` (atomically) and skips cases already there, so an
-interrupted study resumes where it stopped; it returns the table of results. ``size="ci"`` runs
-the same protocol on the small ``demo`` system so the test suite can exercise it in seconds.
+A study ships its spec as ``specs/NAME.yaml`` (the paper's system) and ``specs/NAME.ci.yaml``
+(the same protocol on the small ``demo`` system, which the test suite runs in seconds), and an
+``analyse(results) -> dict`` turning the sweep's ``results.nc`` into the study's table. The
+sweep engine gives every study scale-out (``--workers``, ``--scheduler``), calibration reuse
+and resume for free.
 
-Run from the command line: ``polypwfs study NAME --out DIR [--size ci|full]``.
+Run from the command line: ``polypwfs study NAME --out DIR [--size ci|full] [--workers N |
+--scheduler ADDRESS]``.
 """
 
 from __future__ import annotations
 
+import ast
+import importlib
+import re
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
 from typing import Callable
 
-__all__ = ["STUDIES", "register", "get_study"]
+import yaml
+
+__all__ = ["Study", "STUDIES", "register", "get_study", "list_studies"]
 
 STUDIES: dict[str, Callable] = {}
+"""Function studies registered with :func:`register` (filled as their modules are imported)."""
 
 
 def register(name: str):
-    """Decorator adding a study to :data:`STUDIES`."""
+    """Decorator adding a function study ``fn(out, *, size="full", progress=None) -> dict`` (one
+    that is not a sweep: it runs in the calling process, resumable through its own files)."""
 
     def deco(fn: Callable) -> Callable:
         STUDIES[name] = fn
@@ -27,12 +39,66 @@ def register(name: str):
     return deco
 
 
-def get_study(name: str) -> Callable:
-    """A registered study by name (imports the study modules on first use)."""
-    from . import band_loops, og_band_edges, og_tracking  # noqa: F401  (registration side effect)
-    from . import adc_feedback, adc_residual, flattened_pyramid, pupil_dispersion  # noqa: F401
-    from . import ncpa, segment_phasing, star_colour  # noqa: F401
+@dataclass(frozen=True)
+class Study:
+    """A shipped sweep spec and the analysis of its results."""
 
-    if name not in STUDIES:
-        raise ValueError(f"study: unknown study {name!r} (available: {', '.join(sorted(STUDIES))})")
-    return STUDIES[name]
+    name: str
+    analyse: Callable
+
+    def spec(self, size: str = "full") -> dict:
+        """The study's spec as a mapping (``size``: ``"full"`` or ``"ci"``)."""
+        suffix = ".yaml" if size == "full" else ".ci.yaml"
+        text = (resources.files("polypwfs.studies") / "specs" / f"{self.name}{suffix}").read_text()
+        return yaml.safe_load(text)
+
+    def run(self, out: str | Path, *, size: str = "full", client=None, workers=None, scheduler=None, cache=None, progress=None):
+        """Run the sweep into ``out`` and analyse it; returns ``(table, results)``."""
+        from ..sweep import run_sweep
+
+        results = run_sweep(self.spec(size), out, client, workers=workers, scheduler=scheduler, cache=cache, progress=progress)
+        return self.analyse(results), results
+
+    def __call__(self, out: str | Path, *, size: str = "full", **kwargs) -> dict:
+        """Run and return the study's table."""
+        return self.run(out, size=size, **kwargs)[0]
+
+
+_REGISTER = re.compile(r"""^@register\(\s*["']([\w-]+)["']\s*\)""", re.M)
+
+
+def _catalogue() -> dict[str, tuple[str, str]]:
+    """Study name -> (module, one-line description), read from the sources without importing
+    them: sweep studies are the ``specs/NAME.yaml`` files (module ``NAME``), function studies
+    the ``@register("NAME")`` decorators."""
+    folder = resources.files("polypwfs.studies")
+    found: dict[str, tuple[str, str]] = {}
+    modules = {f.name[:-3]: f.read_text() for f in folder.iterdir() if f.name.endswith(".py") and not f.name.startswith("_")}
+    for f in (folder / "specs").iterdir():
+        name = f.name.removesuffix(".yaml")
+        if f.name.endswith(".yaml") and not name.endswith(".ci") and name in modules:
+            found[name] = (name, "sweep")
+    for module, text in modules.items():
+        for name in _REGISTER.findall(text):
+            found.setdefault(name, (module, "function"))
+    out = {}
+    for name, (module, kind) in sorted(found.items()):
+        doc = (ast.get_docstring(ast.parse(modules[module])) or "").strip().splitlines()
+        out[name] = (module, doc[0].rstrip(".") if doc else kind)
+    return out
+
+
+def list_studies() -> dict[str, str]:
+    """Every study and its one-line description."""
+    return {name: doc for name, (_, doc) in _catalogue().items()}
+
+
+def get_study(name: str) -> Study | Callable:
+    """A study by name: a :class:`Study` (sweep spec + analysis) or a registered function."""
+    catalogue = _catalogue()
+    if name not in catalogue:
+        raise ValueError(f"study: unknown study {name!r} (available: {', '.join(sorted(catalogue))})")
+    module = importlib.import_module(f"{__name__}.{catalogue[name][0]}")
+    if name in STUDIES:
+        return STUDIES[name]
+    return Study(name, module.analyse)
