@@ -7,22 +7,46 @@ length. It is built from YAML (:func:`load_config`) or from the presets shipped 
 fails with a one-line message naming the field, the value and the allowed range.
 
 Numbers are SI (metres, seconds, hertz, radians). Any length, time or frequency may instead be a
-string with units, parsed once with astropy (``"8 cm"``, ``"1.65 um"``, ``"500 Hz"``). The Fried
-parameter ``r0`` is always quoted at 500 nm.
+string with units, parsed once with astropy (``"8 cm"``, ``"1.65 um"``, ``"500 Hz"``); a quantity
+of another physical type is refused, never converted (``frame_rate: 5 km``), and a dimensionless
+field refuses units with a dimension. The Fried parameter ``r0`` is always quoted at 500 nm.
+
+Validation rules that every section gets from :class:`_Section` (so a new field gets them by
+declaring its type and, where needed, one marker in ``Annotated``):
+
+* **Units.** A field typed :data:`Length`, :data:`Time`, :data:`Frequency`, :data:`Speed` or
+  :data:`Angle` (a :class:`Unit` marker) takes a number in SI or a string of that physical type;
+  any other ``float`` field takes a number or a dimensionless string (``"50 %"``). NaN and
+  infinities are refused everywhere.
+* **Fields that apply only sometimes** (:class:`Requires`): ``pyramid.bands`` is used only
+  without ``colour_case``, ``single_layer_*`` only with ``profile: single``, the MKID parameters
+  only with ``kind: mkid``. Setting such a field where it would be ignored is a contradiction and
+  is refused.
+* **Fields that transform other fields** (:class:`Rescales`): ``atmosphere.mean_wind_speed``
+  rescales the layer speeds. It must never silently transform a field the user set: set both
+  explicitly and the configuration is refused; inherit it from a preset while setting the speeds
+  yourself and the preset's value is dropped (:func:`merge_config`).
+
+"Set explicitly" is pydantic's ``model_fields_set``. A file that starts from a preset is merged
+onto the preset *as written in the preset file* (not onto its defaults-filled dump), so the
+merged configuration's explicit fields are exactly those written in the preset or the file.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import types
+import typing
+from dataclasses import dataclass
+from functools import lru_cache
 from importlib import resources
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, Mapping
 
 import yaml
 from pydantic import (
     BaseModel,
-    BeforeValidator,
     ConfigDict,
     Field,
     ValidationError,
@@ -35,6 +59,9 @@ from .units import to_si
 
 __all__ = [
     "ConfigError",
+    "Unit",
+    "Requires",
+    "Rescales",
     "TelescopeConfig",
     "LayerConfig",
     "AtmosphereConfig",
@@ -48,6 +75,8 @@ __all__ = [
     "SystemConfig",
     "load_config",
     "load_preset",
+    "merge_config",
+    "validate_config",
     "list_presets",
 ]
 
@@ -56,24 +85,141 @@ class ConfigError(ValueError):
     """Invalid configuration; the message names the field, the value and the allowed range."""
 
 
-def _quantity(unit: str):
-    def parse(value: Any, info: ValidationInfo) -> Any:
-        if value is None:
-            return None
-        return to_si(value, unit, field=info.field_name or "value")
+@dataclass(frozen=True)
+class Unit:
+    """``Annotated`` marker: the field is a quantity in the SI unit ``unit`` (:func:`~polypwfs.units.to_si`)."""
 
-    return BeforeValidator(parse)
+    unit: str
 
 
-Length = Annotated[float, _quantity("m")]
-Time = Annotated[float, _quantity("s")]
-Frequency = Annotated[float, _quantity("Hz")]
-Speed = Annotated[float, _quantity("m/s")]
-Angle = Annotated[float, _quantity("deg")]
+@dataclass(frozen=True, init=False)
+class Requires:
+    """``Annotated`` marker: the field is used only when other fields of its section have given values.
+
+    ``Requires(profile="single")``, ``Requires(colour_case=None)``, ``Requires(kind=("mkid",))``.
+    Setting the field explicitly (to anything but ``None``) where the condition fails is refused.
+    """
+
+    conditions: tuple[tuple[str, tuple[Any, ...]], ...]
+
+    def __init__(self, **conditions: Any) -> None:
+        object.__setattr__(
+            self, "conditions", tuple((k, v if isinstance(v, tuple) else (v,)) for k, v in conditions.items())
+        )
+
+    def failing(self, values: Mapping[str, Any]) -> tuple[str, Any] | None:
+        """The first condition ``(field, value)`` that ``values`` does not meet, or None."""
+        for name, allowed in self.conditions:
+            if values[name] not in allowed:
+                return name, values[name]
+        return None
+
+    def describe(self) -> str:
+        def one(name: str, allowed: tuple[Any, ...]) -> str:
+            words = ["null (unset)" if a is None else repr(a) for a in allowed]
+            return f"{name} is {' or '.join(words)}"
+
+        return " and ".join(one(n, a) for n, a in self.conditions)
+
+
+@dataclass(frozen=True, init=False)
+class Rescales:
+    """``Annotated`` marker: the field, when not None, transforms the values of ``targets``."""
+
+    targets: tuple[str, ...]
+
+    def __init__(self, *targets: str) -> None:
+        object.__setattr__(self, "targets", tuple(targets))
+
+
+Length = Annotated[float, Unit("m")]
+Time = Annotated[float, Unit("s")]
+Frequency = Annotated[float, Unit("Hz")]
+Speed = Annotated[float, Unit("m/s")]
+Angle = Annotated[float, Unit("deg")]
+
+
+def _markers(annotation: Any, metadata: list[Any]) -> list[Any]:
+    """Every ``Annotated`` metadata object of a field, also inside ``X | None``."""
+    found = list(metadata)
+    stack = [annotation]
+    while stack:
+        tp = stack.pop()
+        if typing.get_origin(tp) is Annotated:
+            found.extend(tp.__metadata__)
+            stack.append(typing.get_args(tp)[0])
+        else:
+            stack.extend(a for a in typing.get_args(tp) if a is not type(None))
+    return found
+
+
+def _types(annotation: Any) -> set[Any]:
+    """The plain types a field accepts (``float | None`` -> {float})."""
+    out, stack = set(), [annotation]
+    while stack:
+        tp = stack.pop()
+        args = typing.get_args(tp)
+        if typing.get_origin(tp) is Annotated:
+            stack.append(args[0])
+        elif args and typing.get_origin(tp) in (typing.Union, types.UnionType):
+            stack.extend(a for a in args if a is not type(None))
+        else:
+            out.add(tp)
+    return out
+
+
+@lru_cache(maxsize=None)
+def _field_rules(cls: type) -> dict[str, dict[str, Any]]:
+    """Per field of a section: its unit ("1" for a plain float), Requires and Rescales markers."""
+    rules = {}
+    for name, info in cls.model_fields.items():
+        marks = _markers(info.annotation, info.metadata)
+        unit = next((m.unit for m in marks if isinstance(m, Unit)), None)
+        if unit is None and _types(info.annotation) == {float}:
+            unit = "1"
+        rules[name] = {
+            "unit": unit,
+            "requires": next((m for m in marks if isinstance(m, Requires)), None),
+            "rescales": next((m for m in marks if isinstance(m, Rescales)), None),
+        }
+    return rules
 
 
 class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+    """Base of every section: frozen, no unknown keys, finite numbers, the rules of the module docstring."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True, allow_inf_nan=False)
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _parse_units(cls, value: Any, info: ValidationInfo) -> Any:
+        unit = _field_rules(cls)[info.field_name]["unit"]
+        if unit is None or value is None or (unit == "1" and not isinstance(value, str)):
+            return value
+        return to_si(value, unit, field=info.field_name)
+
+    @model_validator(mode="after")
+    def _explicit_fields(self) -> "_Section":
+        rules = _field_rules(type(self))
+        given = self.model_fields_set
+        for name in given:
+            requires, rescales = rules[name]["requires"], rules[name]["rescales"]
+            value = getattr(self, name)
+            if value is None:
+                continue
+            if requires is not None and (bad := requires.failing(self.__dict__)) is not None:
+                raise ValueError(
+                    f"{name}: used only when {requires.describe()}, but {bad[0]} is {bad[1]!r}: "
+                    f"remove {name} or change {bad[0]}"
+                )
+            if rescales is not None:
+                clash = [t for t in rescales.targets if t in given]
+                if clash:
+                    raise ValueError(
+                        f"{name}: {value!r} would rescale {clash[0]}, which is also set; give one of "
+                        f"them (a field you set is never transformed by another)"
+                    )
+        return self
 
 
 class TelescopeConfig(_Section):
@@ -126,17 +272,19 @@ class AtmosphereConfig(_Section):
     """Von Karman turbulence: r0 at 500 nm, outer scale L0, and a layer profile.
 
     ``profile="maunakea"`` uses the 7-layer Maunakea median profile (MAOS mk13n50p);
-    ``profile="custom"`` uses ``layers``. ``mean_wind_speed``, if set, rescales all layer speeds
-    so that the Cn2-weighted mean speed sum(f_i v_i) equals it (the paper quotes 11 m/s).
+    ``profile="custom"`` uses ``layers``; ``profile="single"`` one ground layer with
+    ``single_layer_wind_speed``. ``mean_wind_speed``, if set, rescales all layer speeds so that
+    the Cn2-weighted mean speed sum(f_i v_i) equals it (the paper quotes 11 m/s); it cannot be
+    combined with speeds you set yourself (``layers``, ``single_layer_wind_speed``).
     """
 
     r0: Length = Field(0.16, gt=0.005, le=2.0, description="Fried parameter at 500 nm [m]")
     L0: Length = Field(25.0, gt=0.5, le=1e4, description="outer scale [m]")
     profile: Literal["maunakea", "single", "custom"] = "maunakea"
-    layers: tuple[LayerConfig, ...] = ()
-    mean_wind_speed: Speed | None = Field(None, ge=0, le=100)
-    single_layer_wind_speed: Speed = Field(10.0, ge=0, le=100)
-    single_layer_wind_direction: Angle = 0.0
+    layers: Annotated[tuple[LayerConfig, ...], Requires(profile="custom")] = ()
+    mean_wind_speed: Annotated[Speed | None, Rescales("single_layer_wind_speed", "layers")] = Field(None, ge=0, le=100)
+    single_layer_wind_speed: Annotated[Speed, Requires(profile="single")] = Field(10.0, ge=0, le=100)
+    single_layer_wind_direction: Annotated[Angle, Requires(profile="single")] = 0.0
 
     @model_validator(mode="after")
     def _check(self) -> "AtmosphereConfig":
@@ -148,10 +296,6 @@ class AtmosphereConfig(_Section):
                 raise ValueError(
                     f"atmosphere.layers: Cn2 fractions must sum to 1 (got {total:.4f})"
                 )
-        elif self.layers:
-            raise ValueError(
-                f"atmosphere.layers: only allowed with profile='custom' (profile={self.profile!r})"
-            )
         return self
 
 
@@ -172,7 +316,7 @@ class PyramidConfig(_Section):
     ``modulation_wavelength`` (default: the shortest band), scaled as lambda_ref/lambda elsewhere.
     """
 
-    bands: tuple[str, ...] = ("Z", "Y", "J", "H")
+    bands: Annotated[tuple[str, ...], Requires(colour_case=None)] = ("Z", "Y", "J", "H")
     colour_case: int | None = Field(None, ge=1, le=5)
     wavelengths_per_band: int = Field(1, ge=1, le=32, description="sub-wavelengths per band")
     n_pixels: int = Field(50, ge=4, le=512, description="detector pixels across each pupil image")
@@ -194,24 +338,27 @@ class PyramidConfig(_Section):
         return value
 
 
+_MKID = Requires(kind="mkid")
+
+
 class DetectorConfig(_Section):
     """Detector behind the pyramid. ``kind="ideal"``: each wavelength counts in its own band,
     QE = 1, no dead time. ``kind="mkid"``: the MKID model of :mod:`polypwfs.wfs.mkid`.
 
     ``preset`` (``"mec"`` or ``"elt"``) fills the MKID parameters from the paper's detector table;
-    fields given explicitly override it.
+    fields given explicitly override it. The MKID parameters apply only with ``kind="mkid"``.
     """
 
     kind: Literal["ideal", "mkid"] = "ideal"
-    preset: Literal["mec", "elt"] | None = None
-    energy_resolution: float | None = Field(None, gt=0, le=1000, description="R = E/FWHM at resolution_wavelength")
-    resolution_wavelength: Length | None = Field(None, gt=100e-9, lt=20e-6)
-    resolution_exponent: float | None = Field(None, ge=0, le=2, description="R(lambda) = R0 (lambda0/lambda)^alpha")
-    quantum_efficiency: float | None = Field(None, gt=0, le=1)
-    dark_rate: float | None = Field(None, ge=0, le=1e5, description="dark counts [counts/pixel/s]")
-    dead_time: Time | None = Field(None, ge=0, le=1e-2)
-    pile_up_window: Time | None = Field(None, ge=0, le=1e-3)
-    max_count_rate: float | None = Field(None, gt=0, le=1e8, description="count-rate cap [photons/pixel/s]")
+    preset: Annotated[Literal["mec", "elt"] | None, _MKID] = None
+    energy_resolution: Annotated[float | None, _MKID] = Field(None, gt=0, le=1000, description="R = E/FWHM at resolution_wavelength")
+    resolution_wavelength: Annotated[Length | None, _MKID] = Field(None, gt=100e-9, lt=20e-6)
+    resolution_exponent: Annotated[float | None, _MKID] = Field(None, ge=0, le=2, description="R(lambda) = R0 (lambda0/lambda)^alpha")
+    quantum_efficiency: Annotated[float | None, _MKID] = Field(None, gt=0, le=1)
+    dark_rate: Annotated[float | None, _MKID] = Field(None, ge=0, le=1e5, description="dark counts [counts/pixel/s]")
+    dead_time: Annotated[Time | None, _MKID] = Field(None, ge=0, le=1e-2)
+    pile_up_window: Annotated[Time | None, _MKID] = Field(None, ge=0, le=1e-3)
+    max_count_rate: Annotated[float | None, _MKID] = Field(None, gt=0, le=1e8, description="count-rate cap [photons/pixel/s]")
     dead_pixel_fraction: float = Field(0.0, ge=0, lt=1)
     hot_pixel_fraction: float = Field(0.0, ge=0, lt=1)
     hot_pixel_rate: float = Field(100.0, ge=0, description="count rate of a hot pixel [counts/s]")
@@ -318,16 +465,42 @@ class SystemConfig(_Section):
             )
         # band names are checked against the band tables (unknown band, unsorted wavelengths)
         from .spectral.bands import resolve_bands
+        from .spectral.photometry import dwarf_colours
 
         field = "pyramid.colour_case" if p.colour_case is not None else "pyramid.bands"
         try:
-            resolve_bands(p.bands, colour_case=p.colour_case)
+            bands = resolve_bands(p.bands, colour_case=p.colour_case)
         except ValueError as exc:
             msg = str(exc)
             if not msg.startswith("pyramid."):
                 head, _, rest = msg.partition(": ")
                 msg = f"{field}: {rest if rest and ' ' not in head else msg}"
             raise ValueError(msg) from None
+        # the source against the photometric tables, here rather than after the KL basis is built
+        colours = dwarf_colours(self.source.spectral_type)  # "source.spectral_type: unknown ..."
+        if self.source.magnitude_band.strip().upper() not in colours:
+            raise ValueError(
+                f"source.magnitude_band: unknown band {self.source.magnitude_band!r} "
+                f"(known: {', '.join(colours)})"
+            )
+        og = self.optical_gain
+        names = [b.name for b in bands]
+        if og.reference_band is not None and og.reference_band not in names:
+            raise ValueError(
+                f"optical_gain.reference_band: {og.reference_band!r} is not one of the bands ({', '.join(names)})"
+            )
+        if og.tracking:
+            if len(bands) < 2:
+                raise ValueError(
+                    f"optical_gain.tracking: needs at least 2 colour bands for ratios (bands: {', '.join(names)})"
+                )
+            for key in ("window", "update_period"):
+                value = getattr(og, key)
+                if value > self.run.duration:
+                    raise ValueError(
+                        f"optical_gain.{key}: {value:g} s is longer than the run (run.duration = "
+                        f"{self.run.duration:g} s); allowed up to run.duration"
+                    )
         return self
 
     # ------------------------------------------------------------------ helpers
@@ -350,37 +523,79 @@ class SystemConfig(_Section):
         return hashlib.sha1(json.dumps(data, sort_keys=True).encode()).hexdigest()[:16]
 
     def updated(self, **changes: Any) -> "SystemConfig":
-        """A validated copy with dotted-path changes, e.g. ``updated(**{"atmosphere.r0": 0.08})``."""
-        data = self.to_dict()
+        """A validated copy with dotted-path changes, e.g. ``updated(**{"atmosphere.r0": 0.08})``.
+
+        The changes are merged onto the fields set in this configuration as
+        :func:`merge_config` merges a file onto its preset: a change wins over every field it
+        contradicts (``pyramid.colour_case`` drops inherited ``bands``).
+        """
+        full = self.to_dict()
+        over: dict[str, Any] = {}
         for path, value in changes.items():
-            node = data
+            node, target = full, over
             keys = path.split(".")
             for key in keys[:-1]:
                 if key not in node or not isinstance(node[key], dict):
                     raise ConfigError(f"{path}: unknown configuration section {key!r}")
                 node = node[key]
+                target = target.setdefault(key, {})
             if keys[-1] not in node:
                 raise ConfigError(f"{path}: unknown configuration field {keys[-1]!r}")
-            node[keys[-1]] = value
-        return validate_config(data)
+            target[keys[-1]] = value
+        return validate_config(merge_config(self.model_dump(mode="json", exclude_unset=True), over))
+
+
+def _model_at(loc: tuple[Any, ...]) -> type[BaseModel] | None:
+    """The section class that holds the field at ``loc`` (a pydantic error location)."""
+    model: Any = SystemConfig
+    for key in loc[:-1]:
+        if isinstance(key, int):
+            continue
+        info = model.model_fields.get(key) if isinstance(model, type) and issubclass(model, BaseModel) else None
+        if info is None:
+            return None
+        model = next((t for t in _section_types(info.annotation)), None)
+        if model is None:
+            return None
+    return model
+
+
+def _section_types(annotation: Any) -> list[type[BaseModel]]:
+    """Section classes inside an annotation (``LayerConfig`` in ``tuple[LayerConfig, ...]``)."""
+    out, stack = [], [annotation]
+    while stack:
+        tp = stack.pop()
+        if isinstance(tp, type) and issubclass(tp, BaseModel):
+            out.append(tp)
+        else:
+            stack.extend(typing.get_args(tp))
+    return out
 
 
 def _format_error(exc: ValidationError) -> str:
+    """One line for all the errors: ``section.field: what is wrong (allowed range or type)``."""
     lines = []
     for err in exc.errors():
         loc = ".".join(str(x) for x in err["loc"]) or "config"
         msg = err["msg"].removeprefix("Value error, ")
         value = err.get("input")
         last = loc.split(".")[-1]
-        if msg.startswith(last + ":"):
-            lines.append(loc + msg[len(last):])
-        elif ":" in msg.split(" ")[0]:
-            lines.append(msg)
+        head, sep, rest = msg.partition(": ")
+        if err["type"] == "extra_forbidden":
+            model = _model_at(err["loc"])
+            allowed = f" (allowed: {', '.join(model.model_fields)})" if model is not None else ""
+            lines.append(f"{loc}: unknown field{allowed}")
+        elif sep and head == last:
+            lines.append(f"{loc}: {rest}")
+        elif sep and head.isidentifier() and loc != "config":
+            lines.append(f"{loc}.{msg}")  # a section's rule names its field: "mean_wind_speed: ..."
+        elif sep and " " not in head:
+            lines.append(msg)  # already a full path: "pyramid.bands: ..."
         elif isinstance(value, (int, float, str)) and not isinstance(value, bool):
             lines.append(f"{loc}: {msg} (got {value!r})")
         else:
             lines.append(f"{loc}: {msg}")
-    return "; ".join(lines)
+    return "; ".join(" ".join(line.split()) for line in lines)
 
 
 def validate_config(data: dict[str, Any]) -> SystemConfig:
@@ -393,32 +608,105 @@ def validate_config(data: dict[str, Any]) -> SystemConfig:
         raise ConfigError(_format_error(exc)) from None
 
 
+NO_PRESET = "none"
+"""``preset: none`` in a file: every field not written takes the default documented in this module."""
+
+
 def load_config(path: str | Path) -> SystemConfig:
-    """Load a YAML configuration file, or a preset name (``"demo"``, ``"keck2-paper"``)."""
+    """Load a YAML configuration file, or a preset name (``"demo"``, ``"keck2-paper"``).
+
+    A file must say what it starts from: ``preset: <name>`` (merged with :func:`merge_config`)
+    or ``preset: none`` (the documented defaults of the section classes). A file without a
+    ``preset`` key, an empty file, a directory, a binary file and invalid YAML are refused with
+    a one-line :class:`ConfigError`; nothing is ever filled in silently.
+    """
     p = Path(path)
+    presets = ", ".join(list_presets())
     if not p.exists():
         if str(path) in list_presets():
             return load_preset(str(path))
-        raise ConfigError(f"config: file {str(path)!r} not found (presets: {', '.join(list_presets())})")
+        raise ConfigError(f"config: file {str(path)!r} not found (presets: {presets})")
+    if p.is_dir():
+        raise ConfigError(f"config: {str(p)!r} is a directory; give a YAML file or a preset name ({presets})")
     try:
-        data = yaml.safe_load(p.read_text())
+        raw = p.read_bytes()
+    except OSError as exc:
+        raise ConfigError(f"config: cannot read {str(p)!r} ({exc.strerror})") from None
+    try:
+        text = raw.decode("utf-8")
+        if "\x00" in text:
+            raise UnicodeDecodeError("utf-8", raw, 0, 1, "NUL byte")
+    except UnicodeDecodeError:
+        raise ConfigError(f"config: {str(p)!r} is not a text YAML file (binary or not UTF-8)") from None
+    try:
+        data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
-        raise ConfigError(f"config: {p}: not valid YAML ({exc})") from None
-    data = data or {}
-    base = data.pop("preset", None) if isinstance(data, dict) else None
-    if base is not None:
-        merged = _deep_merge(load_preset(base).to_dict(), data)
-        return validate_config(merged)
-    return validate_config(data)
+        mark = getattr(exc, "problem_mark", None)
+        where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
+        problem = getattr(exc, "problem", None) or str(exc)
+        raise ConfigError(f"config: {str(p)!r} is not valid YAML ({where}{' '.join(problem.split())})") from None
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"config: {str(p)!r} must be a YAML mapping (section: values), got {type(data).__name__}")
+    if "preset" not in data:
+        raise ConfigError(
+            f"config: {str(p)!r} has no 'preset:' key; start it with 'preset: <name>' ({presets}) or "
+            f"'preset: {NO_PRESET}' to take every field you do not write from the documented defaults"
+        )
+    base = data.pop("preset")
+    if base is None or base == NO_PRESET:
+        return validate_config(data)
+    if not isinstance(base, str) or base not in list_presets():
+        raise ConfigError(f"preset: unknown preset {base!r} (available: {presets}, or {NO_PRESET})")
+    return validate_config(merge_config(_preset_data(base), data))
 
 
-def _deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+def merge_config(base: Mapping[str, Any], over: Mapping[str, Any], model: type[BaseModel] = None) -> dict[str, Any]:
+    """Merge the explicit fields ``over`` (a file, or :meth:`SystemConfig.updated`) onto ``base``.
+
+    Sections merge field by field; anything else in ``over`` replaces ``base``. Then a field
+    that came only from ``base`` is dropped (it takes its default) where ``over`` makes it wrong:
+
+    * it is a :class:`Requires` field whose condition ``over`` breaks (a preset's ``bands`` when
+      the file sets ``colour_case``);
+    * it is a condition of a :class:`Requires` field that ``over`` sets (a preset's
+      ``colour_case`` when the file sets ``bands``) and its default meets the condition;
+    * it is a :class:`Rescales` field and ``over`` sets one of its targets (a preset's
+      ``mean_wind_speed`` when the file sets ``single_layer_wind_speed``).
+
+    Fields set explicitly on both sides that contradict each other are left for validation to
+    refuse.
+    """
+    model = SystemConfig if model is None else model
     out = dict(base)
     for key, value in over.items():
-        if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = _deep_merge(out[key], value)
+        info = model.model_fields.get(key)
+        sections = _section_types(info.annotation) if info is not None else []
+        if sections and isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = merge_config(out[key], value, sections[0])
         else:
             out[key] = value
+    if not issubclass(model, _Section):
+        return out
+    rules = _field_rules(model)
+
+    def current(name: str) -> Any:
+        return out[name] if name in out else model.model_fields[name].default
+
+    for key in over:
+        requires = rules.get(key, {}).get("requires")
+        if requires is None or over[key] is None:
+            continue
+        for name, allowed in requires.conditions:
+            if name not in over and name in out and out[name] not in allowed and model.model_fields[name].default in allowed:
+                del out[name]
+    for key in [k for k in out if k not in over and k in rules]:
+        requires, rescales = rules[key]["requires"], rules[key]["rescales"]
+        if requires is not None and requires.failing({n: current(n) for n, _ in requires.conditions}):
+            del out[key]
+        elif rescales is not None and any(t in over for t in rescales.targets):
+            del out[key]
     return out
 
 
@@ -428,10 +716,14 @@ def list_presets() -> list[str]:
     return sorted(f.name.removesuffix(".yaml") for f in folder.iterdir() if f.name.endswith(".yaml"))
 
 
-def load_preset(name: str) -> SystemConfig:
-    """Load a shipped preset by name."""
+def _preset_data(name: str) -> dict[str, Any]:
+    """A preset's fields as written in its YAML file (its explicit fields)."""
     names = list_presets()
     if name not in names:
         raise ConfigError(f"preset: unknown preset {name!r} (available: {', '.join(names)})")
-    text = (resources.files("polypwfs") / "presets" / f"{name}.yaml").read_text()
-    return validate_config(yaml.safe_load(text))
+    return yaml.safe_load((resources.files("polypwfs") / "presets" / f"{name}.yaml").read_text())
+
+
+def load_preset(name: str) -> SystemConfig:
+    """Load a shipped preset by name."""
+    return validate_config(_preset_data(name))

@@ -40,7 +40,7 @@ def test_range_parsing():
     "change,fragment",
     [
         ({"atmosphere.r0": -0.08}, "atmosphere.r0"),
-        ({"atmosphere.r0": "8 kg"}, "atmosphere.r0: '8 kg' is not convertible to m"),
+        ({"atmosphere.r0": "8 kg"}, "atmosphere.r0: '8 kg' is a mass; expected a length [m]"),
         ({"pyramid.modulation": -1}, "pyramid.modulation: Input should be greater than or equal to 0"),
         ({"telescope.resolution": 90}, "telescope.resolution: 90 pixels must be a multiple of pyramid.n_pixels"),
         ({"pyramid.bands": ["Z", "Q"]}, "pyramid.bands: unknown band 'Q'"),
@@ -64,7 +64,7 @@ def test_bad_values_name_the_field(change, fragment):
 def test_wind_out_of_range_in_a_layer(tmp_path):
     path = tmp_path / "c.yaml"
     path.write_text(
-        "atmosphere:\n  profile: custom\n  layers:\n    - {fraction: 1.0, wind_speed: 150 m/s}\n"
+        "preset: none\natmosphere:\n  profile: custom\n  layers:\n    - {fraction: 1.0, wind_speed: 150 m/s}\n"
     )
     with pytest.raises(ConfigError, match=r"atmosphere\.layers\.0\.wind_speed: .*100"):
         load_config(path)
@@ -72,7 +72,7 @@ def test_wind_out_of_range_in_a_layer(tmp_path):
 
 def test_yaml_preset_override(tmp_path):
     path = tmp_path / "c.yaml"
-    path.write_text("preset: demo\natmosphere:\n  r0: 16 cm\npyramid:\n  bands: H\n")
+    path.write_text("preset: demo\natmosphere:\n  r0: 16 cm\npyramid:\n  bands: H\noptical_gain: {tracking: false, compensation: false}\n")
     cfg = load_config(path)
     assert cfg.atmosphere.r0 == pytest.approx(0.16)
     assert cfg.pyramid.bands == ("H",)

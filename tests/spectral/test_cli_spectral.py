@@ -75,14 +75,14 @@ def test_photometry_table_and_groups(app):
 @pytest.mark.parametrize(
     "args, message",
     [
-        (["photometry", "--type", "X9V", "--mag", "10"], "source.spectral_type: unknown spectral type 'X9V'"),
-        (["photometry", "--type", "G2V", "--mag", "10", "--throughput", "-0.1"], "source.throughput: must be in (0, 1], got -0.1"),
-        (["photometry", "--type", "G2V", "--mag", "10", "--subaperture", "-2m"], "subaperture_m: must be > 0 m"),
+        (["photometry", "--type", "X9V", "--mag", "10"], "--type: unknown spectral type 'X9V'"),
+        (["photometry", "--type", "G2V", "--mag", "10", "--throughput", "-0.1"], "--throughput: must be in (0, 1], got -0.1"),
+        (["photometry", "--type", "G2V", "--mag", "10", "--subaperture", "-2m"], "--subaperture: must be > 0 m"),
         (["photometry", "--type", "G2V", "--mag", "10", "--bands", "Q"], "unknown band 'Q'"),
-        (["photometry", "--type", "G2V", "--mag", "10", "--colour-case", "7"], "pyramid.colour_case"),
-        (["bands", "--resolution", "19", "--from", "1800nm", "--to", "800nm"], "start_m: must satisfy 0 < start < end"),
-        (["bands", "--resolution", "-3"], "R0: energy resolution must be > 0"),
-        (["bands", "--resolution", "19", "--from", "800kg"], "--from: '800kg' is not convertible to m"),
+        (["photometry", "--type", "G2V", "--mag", "10", "--colour-case", "7"], "--colour-case"),
+        (["bands", "--resolution", "19", "--from", "1800nm", "--to", "800nm"], "--from: must satisfy 0 < start < end"),
+        (["bands", "--resolution", "-3"], "--resolution: energy resolution must be > 0"),
+        (["bands", "--resolution", "19", "--from", "800kg"], "--from: '800kg' is a mass; expected a length [m]"),
     ],
 )
 def test_bad_input_one_line_exit_2(app, args, message):

@@ -11,20 +11,24 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import NoReturn, Optional
+from typing import Optional
 
 import typer
 
 from ..config import ConfigError, SystemConfig, load_config
-from ..units import parse_range
+from ..units import parse_range_spec
+from . import check_output_file, fail
 
-__all__ = ["register", "og_lut_command", "track_command"]
+__all__ = ["register", "og_lut_command", "track_command", "MIN_TRACK_FRAMES"]
 
+_fail = fail
 
-def _fail(exc: Exception | str) -> NoReturn:
-    """Print one line to stderr and exit with status 2."""
-    typer.echo(f"error: {exc}", err=True)
-    raise typer.Exit(code=2)
+MIN_TRACK_FRAMES = 8
+"""Fewest usable (finite) telemetry frames ``track`` accepts: the shortest ratio window, as for
+``--window`` and the closed-loop tracker (``optical_gain.window`` >= 8 frames)."""
+
+_LUT_FLAGS = {"r0": "--r0", "n_modes": "dm.n_modes", "wavelengths": "pyramid.bands"}
+"""Names the LUT builder uses in its errors -> the flags or configuration fields the user wrote."""
 
 
 def _load(config: str) -> SystemConfig:
@@ -36,14 +40,39 @@ def _load(config: str) -> SystemConfig:
 
 
 def _r0_grid(text: Optional[str], config: SystemConfig) -> list[float]:
-    """r0 values [m] from ``start:stop:num<unit>``, or the configuration's optical_gain grid."""
+    """r0 values [m] from ``start:stop:num<unit>``, or the configuration's optical_gain grid.
+
+    The number of points is checked against the memory of the table before the grid is made.
+    """
+    from ..memory import check_memory, lut_memory
+
     if text is None:
         og = config.optical_gain
-        return parse_range(f"{og.r0_min}:{og.r0_max}:{og.r0_points}", "m", field="--r0")
-    values = parse_range(text, "m", field="--r0")
-    if any(v <= 0 for v in values) or any(b <= a for a, b in zip(values, values[1:])):
-        raise ValueError(f"--r0: values must be > 0 and increasing (got {text!r})")
-    return values
+        start, stop, num, flag = og.r0_min, og.r0_max, og.r0_points, "optical_gain.r0_points"
+    else:
+        start, stop, num = parse_range_spec(text, "m", field="--r0")
+        flag = "--r0"
+        if not (0 < start and (stop > start or num == 1)):
+            raise ValueError(f"--r0: values must be > 0 and increasing, start < stop (got {text!r})")
+    check_memory(lut_memory(config, num, r0_flag=flag), f"the look-up table ({num} r0 values)")
+    if num == 1:
+        return [start]
+    return [start + (stop - start) * i / (num - 1) for i in range(num)]
+
+
+def _check_lut(table, path: Path) -> None:
+    """A dataset is an og-lut table: ``optical_gain`` (r0, band, mode) and an increasing r0."""
+    var = table.get("optical_gain")
+    if var is None or var.dims != ("r0", "band", "mode") or "r0" not in table.coords or "band" not in table.coords:
+        _fail(
+            f"--lut {path}: not an optical-gain look-up table (needs optical_gain (r0, band, mode) "
+            "with r0 and band coordinates, as written by polypwfs og-lut)"
+        )
+    import numpy as np
+
+    r0 = table["r0"].values
+    if r0.size < 2 or not np.all(np.diff(r0) > 0) or not np.all(np.isfinite(var.values)):
+        _fail(f"--lut {path}: the table needs at least 2 increasing r0 values and finite gains")
 
 
 def og_lut_command(
@@ -64,13 +93,20 @@ def og_lut_command(
 
     cfg = _load(config)
     try:
-        grid = _r0_grid(r0, cfg)
         if correction not in ("modes", "dm"):
             raise ValueError(f"--correction: must be 'modes' or 'dm' (got {correction!r})")
         if out.suffix not in (".nc", ".h5", ".nc4"):
             raise ValueError(f"--out: expected a .nc file (got {str(out)!r})")
+        if fits_path is not None and fits_path.suffix.lower() not in (".fits", ".fit", ".fts"):
+            raise ValueError(f"--fits: expected a .fits file (got {str(fits_path)!r})")
+        grid = _r0_grid(r0, cfg)
     except ValueError as exc:
         _fail(exc)
+    check_output_file(out, "--out")
+    if fits_path is not None:
+        check_output_file(fits_path, "--fits")
+    if cache is not None and cache.exists() and not cache.is_dir():
+        _fail(f"--cache: {str(cache)!r} exists and is not a folder")
     t0 = time.perf_counter()
     try:
         if cache is not None:
@@ -78,7 +114,8 @@ def og_lut_command(
         else:
             lut = build_lut(cfg, grid, correction=correction)
     except ValueError as exc:  # a configuration the model cannot sample
-        _fail(exc)
+        head, sep, rest = str(exc).partition(": ")
+        _fail(f"{_LUT_FLAGS[head]}: {rest}" if sep and head in _LUT_FLAGS else exc)
     try:
         save_dataset(lut, out)
         if fits_path is not None:
@@ -122,6 +159,12 @@ def track_command(
     n_time, n_band, n_mode = c.shape
     if n_band < 2:
         _fail(f"{telemetry}: c_band has {n_band} band; ratios need at least 2")
+    n_finite = int(np.all(np.isfinite(c), axis=(1, 2)).sum())
+    if n_finite < MIN_TRACK_FRAMES:
+        _fail(
+            f"{telemetry}: {n_finite} of {n_time} frames have finite c_band; the ratios need at least "
+            f"{MIN_TRACK_FRAMES} (frames with NaN are skipped)"
+        )
     frame_rate = float(ds.attrs.get("frame_rate", 0.0)) or (
         1.0 / float(np.median(np.diff(ds["time"].values))) if n_time > 1 else 0.0
     )
@@ -134,8 +177,8 @@ def track_command(
         if not frame_rate > 0 or seconds <= 0:
             _fail(f"--window: needs a positive window and a frame rate in the telemetry (got {window!r})")
         n_window = int(round(seconds * frame_rate))
-        if not 8 <= n_window <= n_time:
-            _fail(f"--window: {window!r} is {n_window} frames; allowed 8 to {n_time} (the file's length)")
+        if not MIN_TRACK_FRAMES <= n_window <= n_time:
+            _fail(f"--window: {window!r} is {n_window} frames; allowed {MIN_TRACK_FRAMES} to {n_time} (the file's length)")
     noise = ds["noise_variance"].values if "noise_variance" in ds else None
     photons = ds["photons"].values if "photons" in ds else None
     if method == "tls" and noise is None and photons is None:
@@ -145,10 +188,13 @@ def track_command(
         )
     table = None
     if lut is not None:
+        if not lut.is_file():
+            _fail(f"--lut {lut}: {'is a folder' if lut.is_dir() else 'file not found'}; give an og-lut table (.nc)")
         try:
             table = load_lut(lut)
-        except (OSError, ValueError) as exc:
-            _fail(f"--lut {lut}: {exc}")
+        except Exception as exc:  # noqa: BLE001 - any reader failure becomes one clear line
+            _fail(f"--lut {lut}: not a readable NetCDF look-up table ({exc.__class__.__name__}: {exc})")
+        _check_lut(table, lut)
         lut_bands = [str(b) for b in table["band"].values]
         if lut_bands != bands:
             _fail(f"--lut {lut}: bands {lut_bands} do not match the telemetry's {bands}")

@@ -9,7 +9,8 @@ import typer
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-from ..config import ConfigError, load_config, load_preset
+from ..config import ConfigError, SystemConfig, load_config, load_preset
+from . import check_output_dir, fail
 
 console = Console(stderr=True)
 
@@ -48,10 +49,15 @@ def run_with_progress(config, *, label: str = "", progress: Progress | None = No
 
 
 
-def fail(message: str) -> None:
-    """Print one line to stderr and exit with status 2."""
-    console.print(f"[red]error:[/red] {message}", highlight=False, soft_wrap=True)
-    raise typer.Exit(code=2)
+def check_resources(config: SystemConfig, out: Path, *, what: str = "building and running the system") -> None:
+    """Before any work: the memory the build and run need, and a writable ``--out`` folder."""
+    from ..memory import build_memory, check_memory
+
+    try:
+        check_memory(build_memory(config), what)
+    except ValueError as exc:
+        fail(exc)
+    check_output_dir(out, "--out")
 
 
 def register(app: typer.Typer) -> None:
@@ -70,6 +76,7 @@ def register(app: typer.Typer) -> None:
             cfg = load_config(config)
         except ConfigError as exc:
             fail(str(exc))
+        check_resources(cfg, out)
         system, result = run_with_progress(cfg)
         write_run(out, system, result, report=report)
         console.print(f"K-band Strehl {result.summary['strehl_k']:.3f}; wrote {out}/telemetry.nc, summary.json")
@@ -85,12 +92,13 @@ def register(app: typer.Typer) -> None:
         try:
             cfg = load_preset(preset)
         except ConfigError as exc:
-            fail(str(exc))
+            fail(str(exc).replace("preset: ", "--preset: ", 1))
+        check_resources(cfg, out)
         path = run_demo(cfg, out, progress=_progress())
         console.print(f"wrote {path}")
 
 
-__all__ = ["register", "run_with_progress", "fail"]
+__all__ = ["register", "run_with_progress", "fail", "check_resources"]
 
 
 def _study(app: typer.Typer) -> None:

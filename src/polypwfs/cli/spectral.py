@@ -17,13 +17,28 @@ from rich.table import Table
 from ..spectral.bands import DEFAULT_LAMBDA0_M, bands_from_resolution, resolve_bands
 from ..spectral.photometry import photons_per_pixel, photons_per_subaperture
 from ..units import to_si
+from . import flag_errors
 
 __all__ = ["register", "bands_command", "photometry_command"]
 
+_BANDS_FLAGS = {"R0": "--resolution", "alpha": "--alpha", "start_m": "--from", "end_m": "--to", "lambda0_m": "--lambda0"}
+"""Names :func:`bands_from_resolution` uses in its errors -> the flags of ``polypwfs bands``."""
 
-def _fail(exc: Exception) -> None:
-    typer.echo(f"error: {exc}", err=True)
-    raise typer.Exit(code=2)
+_PHOTOMETRY_FLAGS = {
+    "source.spectral_type": "--type",
+    "source.magnitude": "--mag",
+    "source.magnitude_band": "--mag-band",
+    "pyramid.bands": "--bands",
+    "bands": "--bands",
+    "band": "--bands",
+    "merge_bands": "--bands",
+    "pyramid.colour_case": "--colour-case",
+    "source.throughput": "--throughput",
+    "subaperture_m": "--subaperture",
+    "pixels_per_subaperture": "--pixels",
+    "detector.quantum_efficiency": "--qe",
+}
+"""Names the band and photometry functions use in their errors -> the flags of ``polypwfs photometry``."""
 
 
 def bands_command(
@@ -37,13 +52,11 @@ def bands_command(
     as_json: bool = typer.Option(False, "--json", help="print JSON instead of a table"),
 ) -> None:
     """Colour bands resolvable by an MKID array between two wavelengths (one FWHM per band)."""
-    try:
+    with flag_errors(_BANDS_FLAGS):
         start_m = to_si(start, "m", field="--from")
         end_m = to_si(end, "m", field="--to")
         lambda0_m = to_si(lambda0, "m", field="--lambda0")
         bands = bands_from_resolution(resolution, start_m, end_m, alpha=alpha, lambda0_m=lambda0_m)
-    except ValueError as exc:
-        _fail(exc)
     if as_json:
         typer.echo(json.dumps([
             {"name": b.name, "centre_m": b.centre_m, "start_m": b.start_m, "end_m": b.end_m} for b in bands
@@ -60,11 +73,14 @@ def bands_command(
     Console(width=100).print(table)
 
 
+_DEFAULT_BANDS = "Z,Y,J,H"
+
+
 def photometry_command(
     spectral_type: str = typer.Option(..., "--type", help="dwarf spectral type, A0V ... M5V"),
     magnitude: float = typer.Option(..., "--mag", help="Vega magnitude of the star"),
     magnitude_band: str = typer.Option("V", "--mag-band", help="band of --mag: V, R, I, Z, Y, J, H or K"),
-    bands: str = typer.Option("Z,Y,J,H", "--bands", help="comma-separated bands; 'Z+Y' is a group"),
+    bands: str = typer.Option(_DEFAULT_BANDS, "--bands", help="comma-separated bands; 'Z+Y' is a group"),
     colour_case: Optional[int] = typer.Option(None, "--colour-case", help="use the paper's case 1-5 instead of --bands"),
     throughput: float = typer.Option(0.4, "--throughput", help="throughput up to the detector (0, 1]"),
     subaperture: str = typer.Option("0.2m", "--subaperture", help="side of a square subaperture"),
@@ -73,7 +89,9 @@ def photometry_command(
     as_json: bool = typer.Option(False, "--json", help="print JSON instead of a table"),
 ) -> None:
     """Photons per second per band on one subaperture (and per pixel) for a dwarf star."""
-    try:
+    with flag_errors(_PHOTOMETRY_FLAGS):
+        if colour_case is not None and bands != _DEFAULT_BANDS:
+            raise ValueError(f"--bands: {bands!r} contradicts --colour-case {colour_case}, which selects its own bands; give one of them")
         band_list = resolve_bands(
             [b.strip() for b in bands.split(",") if b.strip()], colour_case=colour_case
         )
@@ -86,8 +104,6 @@ def photometry_command(
             spectral_type, magnitude, magnitude_band, band_list, subaperture_m=d,
             pixels_per_subaperture=pixels, throughput=throughput, quantum_efficiency=quantum_efficiency,
         )
-    except ValueError as exc:
-        _fail(exc)
     if as_json:
         typer.echo(json.dumps({"bands": {b.name: float(n) for b, n in zip(band_list, per_subap)}}, indent=2))
         return

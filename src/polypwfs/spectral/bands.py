@@ -215,6 +215,10 @@ def merge_bands(bands: Sequence[Band], name: str | None = None) -> Band:
 
 
 def _check_sorted(bands: Sequence[Band]) -> None:
+    names = [b.name for b in bands]
+    duplicate = next((n for i, n in enumerate(names) if n in names[:i]), None)
+    if duplicate is not None:
+        raise ValueError(f"pyramid.bands: duplicate band {duplicate} (each band once, from short to long)")
     for a, b in zip(bands[:-1], bands[1:]):
         if not a.centre_m < b.centre_m:
             raise ValueError(
