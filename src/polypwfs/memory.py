@@ -179,7 +179,7 @@ def check_memory(estimate: MemoryEstimate, what: str, *, available: int | None =
     raise ValueError(
         f"{fields[0]}: {what} needs about {format_bytes(need)} ({name} {format_bytes(size)}; "
         f"set by {', '.join(fields)}), more than the {format_bytes(avail)} of memory available; "
-        "reduce it"
+        f"reduce {' or '.join(fields)}"
     )
 
 

@@ -74,8 +74,8 @@ def to_si(value: float | int | str, unit: str, *, field: str = "value") -> float
             try:
                 out = float(q.to_value(target))
             except u.UnitsError:
-                kind = q.unit.physical_type
-                kind = "a quantity with units" if str(kind) == "unknown" else f"a {kind}"
+                kind = str(q.unit.physical_type)
+                kind = "a quantity with units" if kind == "unknown" else _article(kind)
                 raise ValueError(f"{field}: {value!r} is {kind}; expected {expected}") from None
     else:
         raise ValueError(f"{field}: expected {expected}, got {type(value).__name__} {value!r}")
@@ -88,7 +88,11 @@ def _expected(unit: str) -> str:
     """``"a length [m]"``: the physical type and SI unit of a target, for error messages."""
     if unit == "1":
         return "a dimensionless number"
-    return f"a {_SI_UNITS[unit].physical_type} [{unit}]"
+    return f"{_article(str(_SI_UNITS[unit].physical_type))} [{unit}]"
+
+
+def _article(noun: str) -> str:
+    return f"{'an' if noun[:1] in 'aeiou' else 'a'} {noun}"
 
 
 def parse_range_spec(text: str, unit: str, *, field: str = "range") -> tuple[float, float, int]:

@@ -18,9 +18,13 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator, Mapping, NoReturn
 
-import click
 import typer
 import typer.core
+
+try:  # typer >= 0.22 vendors click as typer._click; older typer uses click itself
+    from typer._click import exceptions as _usage
+except ImportError:  # pragma: no cover - depends on the installed typer
+    from click import exceptions as _usage
 
 __all__ = ["app", "main", "fail", "flag_errors", "check_output_dir", "check_output_file"]
 
@@ -99,19 +103,19 @@ class _OneLineGroup(typer.core.TyperGroup):
     def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True, **extra):  # noqa: D401
         try:
             rv = super().main(args=args, prog_name=prog_name, complete_var=complete_var, standalone_mode=False, **extra)
-        except click.exceptions.NoArgsIsHelpError as exc:
+        except _usage.NoArgsIsHelpError as exc:
             if not standalone_mode:
                 raise
             typer.echo(exc.ctx.get_help() if exc.ctx else str(exc))
             sys.exit(0)
-        except click.ClickException as exc:
+        except _usage.ClickException as exc:
             if not standalone_mode:
                 raise
             where = f"{exc.ctx.command_path}: " if getattr(exc, "ctx", None) is not None else ""
             hint = f" (see {exc.ctx.command_path} --help)" if getattr(exc, "ctx", None) is not None else ""
             typer.echo(f"error: {where}{' '.join(exc.format_message().split())}{hint}", err=True)
-            sys.exit(2 if isinstance(exc, click.UsageError) else exc.exit_code)
-        except click.exceptions.Abort:
+            sys.exit(2 if isinstance(exc, _usage.UsageError) else exc.exit_code)
+        except typer.Abort:
             if not standalone_mode:
                 raise
             typer.echo("error: aborted", err=True)
