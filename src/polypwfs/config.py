@@ -202,7 +202,7 @@ class _Section(BaseModel):
     def _explicit_fields(self) -> "_Section":
         rules = _field_rules(type(self))
         given = self.model_fields_set
-        for name in given:
+        for name in [n for n in rules if n in given]:  # declaration order: a stable first error
             requires, rescales = rules[name]["requires"], rules[name]["rescales"]
             value = getattr(self, name)
             if value is None:

@@ -125,11 +125,16 @@ def test_explicit_wind_is_never_rescaled_by_the_preset(tmp_path):
     # a colour case set in the file replaces the preset's bands instead of contradicting them
     cfg.write_text("preset: demo\npyramid: {colour_case: 3}\n")
     assert load_config(cfg).pyramid.colour_case == 3
+    # "preset: none" is the explicit choice of the documented defaults (a 10 m telescope)
+    cfg.write_text("preset: none\natmosphere: {r0: 12 cm}\n")
+    loaded = load_config(cfg)
+    assert loaded.telescope.diameter == 10.0 and loaded.atmosphere.r0 == pytest.approx(0.12)
 
 
 # --------------------------------------------------------------------------- CLI arguments
 ARGS = [
     ("missing argument", ["run"], ["Missing argument 'config'", "polypwfs run --help"]),
+    ("missing argument of a sub-command", ["mkid", "bin"], ["polypwfs mkid bin", "Missing argument"]),
     ("unknown option", ["run", "demo", "--frobnicate"], ["No such option", "--frobnicate"]),
     ("unknown command", ["simulate-everything"], ["No such command", "simulate-everything"]),
     ("bad option type", ["bands", "--resolution", "abc"], ["Invalid value for '--resolution'", "valid number"]),
