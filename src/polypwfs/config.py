@@ -662,7 +662,9 @@ def load_config(path: str | Path) -> SystemConfig:
     return validate_config(merge_config(_preset_data(base), data))
 
 
-def merge_config(base: Mapping[str, Any], over: Mapping[str, Any], model: type[BaseModel] = None) -> dict[str, Any]:
+def merge_config(
+    base: Mapping[str, Any], over: Mapping[str, Any], model: type[BaseModel] | None = None
+) -> dict[str, Any]:
     """Merge the explicit fields ``over`` (a file, or :meth:`SystemConfig.updated`) onto ``base``.
 
     Sections merge field by field; anything else in ``over`` replaces ``base``. Then a field

@@ -93,3 +93,41 @@ def test_hash_is_stable_and_sensitive():
     assert a.hash() == SystemConfig().hash()
     assert a.hash() != a.updated(**{"atmosphere.r0": 0.1}).hash()
     assert a.hash("pyramid") == a.updated(**{"atmosphere.r0": 0.1}).hash("pyramid")
+
+
+def test_rules_apply_to_any_new_section_field():
+    """The unit, Requires and Rescales rules come from the section base class: a section written
+    now (as another module would add one) gets them without code of its own."""
+    from typing import Annotated, Literal
+
+    from pydantic import ValidationError
+
+    from polypwfs.config import Length, Requires, Rescales, _Section, merge_config
+
+    class Glass(_Section):
+        kind: Literal["fixed", "tuned"] = "fixed"
+        thickness: Length = 1e-3
+        index: float = 1.5
+        tuning: Annotated[float | None, Requires(kind="tuned")] = None
+        stretch: Annotated[float | None, Rescales("thickness")] = None
+
+    assert Glass(thickness="2 mm").thickness == pytest.approx(2e-3)
+    for bad, fragment in [({"thickness": "2 Hz"}, "frequency"), ({"index": "1.5 m"}, "dimensionless"),
+                          ({"index": float("nan")}, "finite"), ({"tuning": 0.1}, "kind is 'tuned'"),
+                          ({"stretch": 2.0, "thickness": 1e-3}, "would rescale thickness")]:
+        with pytest.raises(ValidationError, match=fragment):
+            Glass(**bad)
+    # merging explicit fields onto a base: what the overlay contradicts is dropped from the base
+    assert merge_config({"stretch": 2.0}, {"thickness": 3e-3}, Glass) == {"thickness": 3e-3}
+    assert merge_config({"kind": "tuned", "tuning": 0.1}, {"kind": "fixed"}, Glass) == {"kind": "fixed"}
+    assert merge_config({"kind": "tuned"}, {"index": 1.6}, Glass) == {"kind": "tuned", "index": 1.6}
+
+
+def test_updated_lets_a_change_win_over_what_it_contradicts():
+    demo = load_preset("demo")
+    case = demo.updated(**{"pyramid.colour_case": 2})
+    assert case.pyramid.colour_case == 2 and "bands" not in case.pyramid.model_fields_set
+    back = case.updated(**{"pyramid.bands": ["J", "H"]})
+    assert back.pyramid.colour_case is None and back.pyramid.bands == ("J", "H")
+    single = demo.updated(**{"atmosphere.profile": "single", "atmosphere.single_layer_wind_speed": 7.0})
+    assert single.atmosphere.mean_wind_speed is None and single.atmosphere.single_layer_wind_speed == 7.0

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 
@@ -31,8 +32,18 @@ print(json.dumps({"measured": peak - before, "estimate": estimate}))
 """
 
 
+# glibc raises its mmap threshold after the first large free, after which freed arrays can stay
+# resident by an amount that depends on thread timing (one run of the full suite measured 239 MB
+# instead of 77 MB for the demo build). A fixed threshold returns every freed array to the OS, so
+# the peak RSS is the peak of the live arrays: the quantity the estimate counts.
+_ALLOCATOR = {"MALLOC_MMAP_THRESHOLD_": "131072", "MALLOC_ARENA_MAX": "2"}
+
+
 def _measure(kind: str, changes: dict) -> dict:
-    out = subprocess.run([sys.executable, "-c", _MEASURE, kind, json.dumps(changes)], capture_output=True, text=True, check=True)
+    env = {**os.environ, **_ALLOCATOR}
+    out = subprocess.run(
+        [sys.executable, "-c", _MEASURE, kind, json.dumps(changes)], capture_output=True, text=True, check=True, env=env
+    )
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 

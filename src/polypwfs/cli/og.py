@@ -21,13 +21,12 @@ from . import check_output_file, fail
 
 __all__ = ["register", "og_lut_command", "track_command", "MIN_TRACK_FRAMES"]
 
-_fail = fail
 
 MIN_TRACK_FRAMES = 8
 """Fewest usable (finite) telemetry frames ``track`` accepts: the shortest ratio window, as for
 ``--window`` and the closed-loop tracker (``optical_gain.window`` >= 8 frames)."""
 
-_LUT_FLAGS = {"r0": "--r0", "n_modes": "dm.n_modes", "wavelengths": "pyramid.bands"}
+_LUT_FLAGS = {"r0": "--r0", "n_modes": "dm.n_modes"}
 """Names the LUT builder uses in its errors -> the flags or configuration fields the user wrote."""
 
 
@@ -36,7 +35,7 @@ def _load(config: str) -> SystemConfig:
     try:
         return load_config(config)
     except ConfigError as exc:
-        _fail(exc)
+        fail(exc)
 
 
 def _r0_grid(text: Optional[str], config: SystemConfig) -> list[float]:
@@ -64,7 +63,7 @@ def _check_lut(table, path: Path) -> None:
     """A dataset is an og-lut table: ``optical_gain`` (r0, band, mode) and an increasing r0."""
     var = table.get("optical_gain")
     if var is None or var.dims != ("r0", "band", "mode") or "r0" not in table.coords or "band" not in table.coords:
-        _fail(
+        fail(
             f"--lut {path}: not an optical-gain look-up table (needs optical_gain (r0, band, mode) "
             "with r0 and band coordinates, as written by polypwfs og-lut)"
         )
@@ -72,7 +71,7 @@ def _check_lut(table, path: Path) -> None:
 
     r0 = table["r0"].values
     if r0.size < 2 or not np.all(np.diff(r0) > 0) or not np.all(np.isfinite(var.values)):
-        _fail(f"--lut {path}: the table needs at least 2 increasing r0 values and finite gains")
+        fail(f"--lut {path}: the table needs at least 2 increasing r0 values and finite gains")
 
 
 def og_lut_command(
@@ -101,12 +100,12 @@ def og_lut_command(
             raise ValueError(f"--fits: expected a .fits file (got {str(fits_path)!r})")
         grid = _r0_grid(r0, cfg)
     except ValueError as exc:
-        _fail(exc)
+        fail(exc)
     check_output_file(out, "--out")
     if fits_path is not None:
         check_output_file(fits_path, "--fits")
     if cache is not None and cache.exists() and not cache.is_dir():
-        _fail(f"--cache: {str(cache)!r} exists and is not a folder")
+        fail(f"--cache: {str(cache)!r} exists and is not a folder")
     t0 = time.perf_counter()
     try:
         if cache is not None:
@@ -115,13 +114,13 @@ def og_lut_command(
             lut = build_lut(cfg, grid, correction=correction)
     except ValueError as exc:  # a configuration the model cannot sample
         head, sep, rest = str(exc).partition(": ")
-        _fail(f"{_LUT_FLAGS[head]}: {rest}" if sep and head in _LUT_FLAGS else exc)
+        fail(f"{_LUT_FLAGS[head]}: {rest}" if sep and head in _LUT_FLAGS else exc)
     try:
         save_dataset(lut, out)
         if fits_path is not None:
             lut_to_fits(lut, fits_path)
     except OSError as exc:
-        _fail(f"--out: cannot write ({exc})")
+        fail(f"--out: cannot write ({exc})")
     g = lut["optical_gain"]
     typer.echo(
         f"{out}: optical gains for {lut.sizes['r0']} r0 x {lut.sizes['band']} bands "
@@ -149,19 +148,19 @@ def track_command(
     from ..units import to_si
 
     if method not in ("lsq", "tls"):
-        _fail(f"--method: must be 'lsq' or 'tls' (got {method!r})")
+        fail(f"--method: must be 'lsq' or 'tls' (got {method!r})")
     try:
         ds = load_telemetry(telemetry)
     except TelemetryError as exc:
-        _fail(exc)
+        fail(exc)
     bands = [str(b) for b in ds["band"].values]
     c = ds["c_band"].values.astype(float)  # (time, band, mode)
     n_time, n_band, n_mode = c.shape
     if n_band < 2:
-        _fail(f"{telemetry}: c_band has {n_band} band; ratios need at least 2")
+        fail(f"{telemetry}: c_band has {n_band} band; ratios need at least 2")
     n_finite = int(np.all(np.isfinite(c), axis=(1, 2)).sum())
     if n_finite < MIN_TRACK_FRAMES:
-        _fail(
+        fail(
             f"{telemetry}: {n_finite} of {n_time} frames have finite c_band; the ratios need at least "
             f"{MIN_TRACK_FRAMES} (frames with NaN are skipped)"
         )
@@ -173,33 +172,33 @@ def track_command(
         try:
             seconds = to_si(window, "s", field="--window")
         except ValueError as exc:
-            _fail(exc)
+            fail(exc)
         if not frame_rate > 0 or seconds <= 0:
-            _fail(f"--window: needs a positive window and a frame rate in the telemetry (got {window!r})")
+            fail(f"--window: needs a positive window and a frame rate in the telemetry (got {window!r})")
         n_window = int(round(seconds * frame_rate))
         if not MIN_TRACK_FRAMES <= n_window <= n_time:
-            _fail(f"--window: {window!r} is {n_window} frames; allowed {MIN_TRACK_FRAMES} to {n_time} (the file's length)")
+            fail(f"--window: {window!r} is {n_window} frames; allowed {MIN_TRACK_FRAMES} to {n_time} (the file's length)")
     noise = ds["noise_variance"].values if "noise_variance" in ds else None
     photons = ds["photons"].values if "photons" in ds else None
     if method == "tls" and noise is None and photons is None:
-        _fail(
+        fail(
             f"{telemetry}: --method tls needs the noise variances: a noise_variance (band, mode) "
             "variable or per-band photon counts photons (time, band); neither is in the file"
         )
     table = None
     if lut is not None:
         if not lut.is_file():
-            _fail(f"--lut {lut}: {'is a folder' if lut.is_dir() else 'file not found'}; give an og-lut table (.nc)")
+            fail(f"--lut {lut}: {'is a folder' if lut.is_dir() else 'file not found'}; give an og-lut table (.nc)")
         try:
             table = load_lut(lut)
         except Exception as exc:  # noqa: BLE001 - any reader failure becomes one clear line
-            _fail(f"--lut {lut}: not a readable NetCDF look-up table ({exc.__class__.__name__}: {exc})")
+            fail(f"--lut {lut}: not a readable NetCDF look-up table ({exc.__class__.__name__}: {exc})")
         _check_lut(table, lut)
         lut_bands = [str(b) for b in table["band"].values]
         if lut_bands != bands:
-            _fail(f"--lut {lut}: bands {lut_bands} do not match the telemetry's {bands}")
+            fail(f"--lut {lut}: bands {lut_bands} do not match the telemetry's {bands}")
         if table.sizes["mode"] < n_mode:
-            _fail(f"--lut {lut}: {table.sizes['mode']} modes, the telemetry has {n_mode}")
+            fail(f"--lut {lut}: {table.sizes['mode']} modes, the telemetry has {n_mode}")
     tracker = OpticalGainTracker(
         n_band, n_mode, method=method,
         window=n_window, n_blocks=8 if n_window is None or n_window >= 16 else 2,
