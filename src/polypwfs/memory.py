@@ -26,9 +26,9 @@ The estimate adds the arrays that dominate, in bytes (float64 = 8, complex64 = 8
   batch ``32 x 4 x 16 n_band M^2`` and the table ``2 x 8 n_r0 n_band n_mode`` (gains and ratios).
 
 The peak is the kept arrays plus the largest transient. ``tests/memory/test_memory.py`` checks
-the estimate against the measured peak RSS of small builds and a LUT (within a factor 2, with a
-fixed glibc mmap threshold so that freed arrays leave the resident set; with the default
-allocator the RSS can exceed the live arrays). The estimate leaves out the interpreter and
+the estimate against the measured peak anonymous RSS of small builds and a LUT (within a
+factor 2, with a fixed glibc mmap threshold so that freed arrays leave the resident set; with
+the default allocator the RSS can exceed the live arrays). The estimate leaves out the interpreter and
 libraries (~150 MB), which :func:`check_memory` adds.
 """
 

@@ -12,30 +12,34 @@ import pytest
 from polypwfs.config import load_preset
 from polypwfs.memory import BASELINE, MemoryEstimate, available_memory, build_memory, check_memory, lut_memory
 
-# Runs in a fresh interpreter: resident size before the work, then the peak (ru_maxrss) after it.
+# Runs in a fresh interpreter: the anonymous resident memory (RssAnon: arrays, not the pages of
+# the libraries, which the kernel drops and reloads under memory pressure) before the work, and
+# its peak during the work, sampled every millisecond by a thread.
 _MEASURE = """
-import json, resource, sys
+import json, sys, threading, time
 from polypwfs.config import load_preset
 from polypwfs.memory import build_memory, lut_memory
 from polypwfs.optical_gain.lut import build_lut
 from polypwfs.simulation.loop import build
 cfg = load_preset("demo").updated(**json.loads(sys.argv[2]))
-def rss():
-    return next(int(l.split()[1]) * 1024 for l in open("/proc/self/status") if l.startswith("VmRSS"))
-before = rss()
+def anon():
+    return next(int(l.split()[1]) * 1024 for l in open("/proc/self/status") if l.startswith("RssAnon"))
+before, peak, done = anon(), [0], threading.Event()
+def sample():
+    while not done.is_set():
+        peak[0] = max(peak[0], anon()); time.sleep(0.001)
+thread = threading.Thread(target=sample); thread.start()
 if sys.argv[1] == "build":
     build(cfg); estimate = build_memory(cfg, run=False).total
 else:
     build_lut(cfg, [0.05 + 0.01 * i for i in range(26)]); estimate = lut_memory(cfg, 26).total
-peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
-print(json.dumps({"measured": peak - before, "estimate": estimate}))
+done.set(); thread.join()
+print(json.dumps({"measured": max(peak[0], anon()) - before, "estimate": estimate}))
 """
 
-
 # glibc raises its mmap threshold after the first large free, after which freed arrays can stay
-# resident by an amount that depends on thread timing (one run of the full suite measured 239 MB
-# instead of 77 MB for the demo build). A fixed threshold returns every freed array to the OS, so
-# the peak RSS is the peak of the live arrays: the quantity the estimate counts.
+# resident by an amount that depends on thread timing. A fixed threshold returns every freed
+# array to the OS, so the peak is the peak of the live arrays: the quantity the estimate counts.
 _ALLOCATOR = {"MALLOC_MMAP_THRESHOLD_": "131072", "MALLOC_ARENA_MAX": "2"}
 
 
