@@ -36,7 +36,9 @@ def test_noise_free_residual_is_fitting_plus_servo_lag(bands):
     system = build(small(**{"pyramid.bands": bands}))
     result = run(system)
     budget = expected_residual(system)
-    assert result.summary["residual_rms_nm"] == pytest.approx(budget["total_nm"], rel=0.06)
+    # the claim (CHANGELOG, docs/simulation.md): within 2%; measured +0.3% (H), +1.7% (Z: more
+    # aliasing at the shortest wavelength), +0.1% (Z+Y+J+H) against 72.3 nm
+    assert result.summary["residual_rms_nm"] == pytest.approx(budget["total_nm"], rel=0.02)
     assert result.summary["strehl_k"] == pytest.approx(budget["strehl"], abs=0.01)
     # the PSF Strehl and the Marechal mean agree at this Strehl
     assert result.summary["strehl_k"] == pytest.approx(result.summary["strehl_k_marechal"], abs=0.01)
@@ -68,6 +70,12 @@ def test_telemetry_layout_round_trip(tmp_path):
     np.testing.assert_allclose(ds["wavelength"].values, [1.25e-6, 1.644e-6])
     assert ds["radial_order"].values[0] == 0 and ds["radial_order"].values[1] == 1
     np.testing.assert_allclose(np.diff(ds["time"].values), 1e-3)
+    # every coordinate and variable says what it is and in which unit; the global frame rate too
+    for name in ("time", "band", "wavelength", "mode", "radial_order", *ds.data_vars):
+        assert ds[name].attrs["long_name"] and ds[name].attrs["units"], name
+    assert ds["time"].attrs["units"] == "s" and ds["radial_order"].attrs["units"] == "1"
+    assert ds.attrs["frame_rate"] == 1000.0 and ds.attrs["frame_rate_units"] == "Hz"
+    assert "frame rate" in ds.attrs["frame_rate_long_name"]
     assert "atmosphere" in ds.attrs["config"]
     # c_poly is the equal-weight mean of the bands (no OG compensation)
     np.testing.assert_allclose(ds["c_poly"].values, ds["c_band"].values.mean(axis=1), rtol=1e-5, atol=1e-15)
@@ -123,7 +131,13 @@ def test_photon_noise_compensation_uses_noise_optimal_weights(tmp_path):
     comp = OpticalGainCompensator(system, lut)
     run(system, step_hook=comp)
     w = system.weights
-    assert len(comp.record.r0) >= 2
+    # r0 tracked with photon noise (TLS, 50-frame windows, H = 11): single updates scatter widely
+    # (measured 15.2, 6.7, 13.7 cm for seed 3 and 26, 14.2, 11.1 cm for seed 4, true 15 cm), their
+    # median is within 10% (13.7 and 14.2 cm): asserted within 25%, every update inside the LUT
+    r0 = np.array(comp.record.r0)
+    assert r0.size == 3  # one update per 0.1 s period over 0.3 s
+    assert np.all((r0 >= 0.05) & (r0 <= 0.4))
+    assert np.median(r0) == pytest.approx(0.15, rel=0.25)
     np.testing.assert_allclose(w.sum(axis=0), 1.0)
     assert not np.allclose(w, 1 / 3)
     valid = system.sensor.signal.valid

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from polypwfs.optics.fourier import available_fft_backends
 from polypwfs.wfs.pyramid import Pyramid, PyramidSignal, modulation_point_count
 
 
@@ -26,7 +27,21 @@ def test_modulation_points_follow_one_mirror(poly):
     # a fixed angle: radius 3 lambda_Z/D scaled as lambda_Z / lambda
     np.testing.assert_allclose(pyr.modulation_radii, 3.0 * BANDS[0] / BANDS)
     assert [modulation_point_count(r) for r in (3.0, 1.0, 0.0)] == [20, 8, 1]
-    assert list(pyr.modulation_counts) == [modulation_point_count(r) for r in pyr.modulation_radii]
+    # independently: one point per lambda/D of the circle's circumference 2 pi r, rounded up to
+    # the next multiple of four (OOPAO's rule, docs/pyramid.md), written as an integer search
+    def smallest_multiple_of_four_covering(r):
+        n = 4
+        while n < 2 * np.pi * r:
+            n += 4
+        return n if r > 0 else 1
+
+    # this sensor's radii (3 lambda/D at 920 nm -> 2.68, 2.21, 1.68 at 1030, 1250, 1640 nm)
+    expected = [smallest_multiple_of_four_covering(r) for r in pyr.modulation_radii]
+    assert expected == [20, 20, 16, 12]  # CHANGELOG: 20/20/16/12 points at Z/Y/J/H
+    assert list(pyr.modulation_counts) == expected
+    # and over a range of radii, including exact multiples (2 pi r = 4 k)
+    radii = np.concatenate([np.linspace(0.05, 10, 97), 4 * np.arange(1, 6) / (2 * np.pi)])
+    assert [modulation_point_count(r) for r in radii] == [smallest_multiple_of_four_covering(r) for r in radii]
     assert pyr.modulation_counts[0] > pyr.modulation_counts[-1]
 
 
@@ -165,3 +180,28 @@ def test_bad_geometry_is_rejected():
         Pyramid(pupil, BANDS[::-1], n_pixels=50, modulation=3)
     with pytest.raises(ValueError, match="even"):
         Pyramid(pupil, BANDS, n_pixels=50, modulation=3, pupil_separation=3)
+
+
+@pytest.mark.parametrize("backend", [b for b in available_fft_backends() if b != "scipy"])
+def test_fft_backends_agree_with_scipy(backend):
+    """Every FFT library gives scipy.fft's frames to single-precision round-off (1e-5 relative)."""
+    pupil, _, _ = disc(64)
+    rng = np.random.default_rng(5)
+    opd = rng.standard_normal((2,) + pupil.shape) * 60e-9 * pupil
+    kwargs = dict(n_pixels=16, modulation=3.0, precision="single")
+    reference = Pyramid(pupil, BANDS, fft_backend="scipy", **kwargs).intensities(opd)
+    frames = Pyramid(pupil, BANDS, fft_backend=backend, **kwargs).intensities(opd)
+    assert np.abs(frames - reference).max() <= 1e-5 * reference.max()
+
+
+def test_row_groups_share_one_x_position(poly):
+    """Points j and n - j of a wavelength sit at the same x and share one row transform."""
+    pyr, _, _ = poly
+    groups = pyr._row_groups
+    sizes = groups[:, 1] - groups[:, 0]
+    # n points on a circle: n/2 - 1 pairs plus the two points on the x axis, per wavelength
+    assert len(groups) == sum(n // 2 + 1 for n in pyr.modulation_counts)
+    assert sizes.max() == 2 and sizes.sum() == pyr.n_propagations
+    x = np.cos(pyr.modulation_angles) * pyr.modulation_radii[np.repeat(np.arange(4), pyr.modulation_counts)]
+    for s, e in groups:
+        np.testing.assert_allclose(x[s:e], x[s], atol=1e-12)
