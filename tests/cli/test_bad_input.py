@@ -52,7 +52,7 @@ CONFIGS = [
      ["atmosphere.mean_wind_speed", "single_layer_wind_speed", "give one of them"]),
     ("layers without custom profile", "preset: demo\natmosphere: {layers: [{fraction: 1, wind_speed: 5}]}\n",
      ["atmosphere.layers", "profile is 'custom'"]),
-    ("MKID parameter on an ideal detector", "preset: demo\ndetector: {energy_resolution: 10}\n",
+    ("MKID parameter on an ideal detector", "preset: demo\ndetector: {kind: ideal, energy_resolution: 10}\n",
      ["detector.energy_resolution", "kind is 'mkid'", "'ideal'"]),
     ("OG window longer than the run", "preset: demo\noptical_gain: {window: 5 s}\n",
      ["optical_gain.window", "longer than the run", "run.duration = 1 s"]),
