@@ -40,7 +40,7 @@ def test_range_parsing():
     "change,fragment",
     [
         ({"atmosphere.r0": -0.08}, "atmosphere.r0"),
-        ({"atmosphere.r0": "8 kg"}, "atmosphere.r0: '8 kg' is not convertible to m"),
+        ({"atmosphere.r0": "8 kg"}, "atmosphere.r0: '8 kg' is a mass; expected a length [m]"),
         ({"pyramid.modulation": -1}, "pyramid.modulation: Input should be greater than or equal to 0"),
         ({"telescope.resolution": 90}, "telescope.resolution: 90 pixels must be a multiple of pyramid.n_pixels"),
         ({"pyramid.bands": ["Z", "Q"]}, "pyramid.bands: unknown band 'Q'"),
@@ -64,7 +64,7 @@ def test_bad_values_name_the_field(change, fragment):
 def test_wind_out_of_range_in_a_layer(tmp_path):
     path = tmp_path / "c.yaml"
     path.write_text(
-        "atmosphere:\n  profile: custom\n  layers:\n    - {fraction: 1.0, wind_speed: 150 m/s}\n"
+        "preset: none\natmosphere:\n  profile: custom\n  layers:\n    - {fraction: 1.0, wind_speed: 150 m/s}\n"
     )
     with pytest.raises(ConfigError, match=r"atmosphere\.layers\.0\.wind_speed: .*100"):
         load_config(path)
@@ -110,5 +110,43 @@ def test_limiting_magnitude_preset_is_the_papers_section_5_6():
     for bands in (["Z", "Y", "J", "H"], ["H"], ["Z"]):
         assert sensor_reference_wavelength(cfg.updated(**{"pyramid.bands": bands})) == pytest.approx(0.8817e-6)
     # a single-band sensor cannot track ratios: the configuration says so in one line
-    with pytest.raises(ConfigError, match="optical_gain.tracking: needs at least 2 bands"):
+    with pytest.raises(ConfigError, match="optical_gain.tracking: needs at least 2 colour bands"):
         cfg.updated(**{"pyramid.bands": ["H"], "optical_gain.tracking": True, "optical_gain.source": "tracker"})
+
+
+def test_rules_apply_to_any_new_section_field():
+    """The unit, Requires and Rescales rules come from the section base class: a section written
+    now (as another module would add one) gets them without code of its own."""
+    from typing import Annotated, Literal
+
+    from pydantic import ValidationError
+
+    from polypwfs.config import Length, Requires, Rescales, _Section, merge_config
+
+    class Glass(_Section):
+        kind: Literal["fixed", "tuned"] = "fixed"
+        thickness: Length = 1e-3
+        index: float = 1.5
+        tuning: Annotated[float | None, Requires(kind="tuned")] = None
+        stretch: Annotated[float | None, Rescales("thickness")] = None
+
+    assert Glass(thickness="2 mm").thickness == pytest.approx(2e-3)
+    for bad, fragment in [({"thickness": "2 Hz"}, "frequency"), ({"index": "1.5 m"}, "dimensionless"),
+                          ({"index": float("nan")}, "finite"), ({"tuning": 0.1}, "kind is 'tuned'"),
+                          ({"stretch": 2.0, "thickness": 1e-3}, "would rescale thickness")]:
+        with pytest.raises(ValidationError, match=fragment):
+            Glass(**bad)
+    # merging explicit fields onto a base: what the overlay contradicts is dropped from the base
+    assert merge_config({"stretch": 2.0}, {"thickness": 3e-3}, Glass) == {"thickness": 3e-3}
+    assert merge_config({"kind": "tuned", "tuning": 0.1}, {"kind": "fixed"}, Glass) == {"kind": "fixed"}
+    assert merge_config({"kind": "tuned"}, {"index": 1.6}, Glass) == {"kind": "tuned", "index": 1.6}
+
+
+def test_updated_lets_a_change_win_over_what_it_contradicts():
+    demo = load_preset("demo")
+    case = demo.updated(**{"pyramid.colour_case": 2})
+    assert case.pyramid.colour_case == 2 and "bands" not in case.pyramid.model_fields_set
+    back = case.updated(**{"pyramid.bands": ["J", "H"]})
+    assert back.pyramid.colour_case is None and back.pyramid.bands == ("J", "H")
+    single = demo.updated(**{"atmosphere.profile": "single", "atmosphere.single_layer_wind_speed": 7.0})
+    assert single.atmosphere.mean_wind_speed is None and single.atmosphere.single_layer_wind_speed == 7.0

@@ -11,20 +11,23 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import NoReturn, Optional
+from typing import Optional
 
 import typer
 
 from ..config import ConfigError, SystemConfig, load_config
-from ..units import parse_range
+from ..units import parse_range_spec
+from . import check_output_file, fail
 
-__all__ = ["register", "og_lut_command", "track_command"]
+__all__ = ["register", "og_lut_command", "track_command", "MIN_TRACK_FRAMES"]
 
 
-def _fail(exc: Exception | str) -> NoReturn:
-    """Print one line to stderr and exit with status 2."""
-    typer.echo(f"error: {exc}", err=True)
-    raise typer.Exit(code=2)
+MIN_TRACK_FRAMES = 8
+"""Fewest usable (finite) telemetry frames ``track`` accepts: the shortest ratio window, as for
+``--window`` and the closed-loop tracker (``optical_gain.window`` >= 8 frames)."""
+
+_LUT_FLAGS = {"r0": "--r0", "n_modes": "dm.n_modes"}
+"""Names the LUT builder uses in its errors -> the flags or configuration fields the user wrote."""
 
 
 def _load(config: str) -> SystemConfig:
@@ -32,18 +35,43 @@ def _load(config: str) -> SystemConfig:
     try:
         return load_config(config)
     except ConfigError as exc:
-        _fail(exc)
+        fail(exc)
 
 
 def _r0_grid(text: Optional[str], config: SystemConfig) -> list[float]:
-    """r0 values [m] from ``start:stop:num<unit>``, or the configuration's optical_gain grid."""
+    """r0 values [m] from ``start:stop:num<unit>``, or the configuration's optical_gain grid.
+
+    The number of points is checked against the memory of the table before the grid is made.
+    """
+    from ..memory import check_memory, lut_memory
+
     if text is None:
         og = config.optical_gain
-        return parse_range(f"{og.r0_min}:{og.r0_max}:{og.r0_points}", "m", field="--r0")
-    values = parse_range(text, "m", field="--r0")
-    if any(v <= 0 for v in values) or any(b <= a for a, b in zip(values, values[1:])):
-        raise ValueError(f"--r0: values must be > 0 and increasing (got {text!r})")
-    return values
+        start, stop, num, flag = og.r0_min, og.r0_max, og.r0_points, "optical_gain.r0_points"
+    else:
+        start, stop, num = parse_range_spec(text, "m", field="--r0")
+        flag = "--r0"
+        if not (0 < start and (stop > start or num == 1)):
+            raise ValueError(f"--r0: values must be > 0 and increasing, start < stop (got {text!r})")
+    check_memory(lut_memory(config, num, r0_flag=flag), f"the look-up table ({num} r0 values)")
+    if num == 1:
+        return [start]
+    return [start + (stop - start) * i / (num - 1) for i in range(num)]
+
+
+def _check_lut(table, path: Path) -> None:
+    """A dataset is an og-lut table: ``optical_gain`` (r0, band, mode) and an increasing r0."""
+    var = table.get("optical_gain")
+    if var is None or var.dims != ("r0", "band", "mode") or "r0" not in table.coords or "band" not in table.coords:
+        fail(
+            f"--lut {path}: not an optical-gain look-up table (needs optical_gain (r0, band, mode) "
+            "with r0 and band coordinates, as written by polypwfs og-lut)"
+        )
+    import numpy as np
+
+    r0 = table["r0"].values
+    if r0.size < 2 or not np.all(np.diff(r0) > 0) or not np.all(np.isfinite(var.values)):
+        fail(f"--lut {path}: the table needs at least 2 increasing r0 values and finite gains")
 
 
 def og_lut_command(
@@ -64,13 +92,20 @@ def og_lut_command(
 
     cfg = _load(config)
     try:
-        grid = _r0_grid(r0, cfg)
         if correction not in ("modes", "dm"):
             raise ValueError(f"--correction: must be 'modes' or 'dm' (got {correction!r})")
         if out.suffix not in (".nc", ".h5", ".nc4"):
             raise ValueError(f"--out: expected a .nc file (got {str(out)!r})")
+        if fits_path is not None and fits_path.suffix.lower() not in (".fits", ".fit", ".fts"):
+            raise ValueError(f"--fits: expected a .fits file (got {str(fits_path)!r})")
+        grid = _r0_grid(r0, cfg)
     except ValueError as exc:
-        _fail(exc)
+        fail(exc)
+    check_output_file(out, "--out")
+    if fits_path is not None:
+        check_output_file(fits_path, "--fits")
+    if cache is not None and cache.exists() and not cache.is_dir():
+        fail(f"--cache: {str(cache)!r} exists and is not a folder")
     from .progress import console, make_progress
 
     t0 = time.perf_counter()
@@ -94,14 +129,15 @@ def og_lut_command(
             else:
                 lut = build_lut(cfg, grid, correction=correction, progress=on_stage)
         except ValueError as exc:  # a configuration the model cannot sample
-            _fail(exc)
+            head, sep, rest = str(exc).partition(": ")
+            fail(f"{_LUT_FLAGS[head]}: {rest}" if sep and head in _LUT_FLAGS else exc)
         progress.update(task, completed=len(next_stage), description="og-lut")  # also a cache hit
     try:
         save_dataset(lut, out)
         if fits_path is not None:
             lut_to_fits(lut, fits_path)
     except OSError as exc:
-        _fail(f"--out: cannot write ({exc})")
+        fail(f"--out: cannot write ({exc})")
     g = lut["optical_gain"]
     typer.echo(
         f"{out}: optical gains for {lut.sizes['r0']} r0 x {lut.sizes['band']} bands "
@@ -129,16 +165,22 @@ def track_command(
     from ..units import to_si
 
     if method not in ("lsq", "tls"):
-        _fail(f"--method: must be 'lsq' or 'tls' (got {method!r})")
+        fail(f"--method: must be 'lsq' or 'tls' (got {method!r})")
     try:
         ds = load_telemetry(telemetry)
     except TelemetryError as exc:
-        _fail(exc)
+        fail(exc)
     bands = [str(b) for b in ds["band"].values]
     c = ds["c_band"].values.astype(float)  # (time, band, mode)
     n_time, n_band, n_mode = c.shape
     if n_band < 2:
-        _fail(f"{telemetry}: c_band has {n_band} band; ratios need at least 2")
+        fail(f"{telemetry}: c_band has {n_band} band; ratios need at least 2")
+    n_finite = int(np.all(np.isfinite(c), axis=(1, 2)).sum())
+    if n_finite < MIN_TRACK_FRAMES:
+        fail(
+            f"{telemetry}: {n_finite} of {n_time} frames have finite c_band; the ratios need at least "
+            f"{MIN_TRACK_FRAMES} (frames with NaN are skipped)"
+        )
     frame_rate = float(ds.attrs.get("frame_rate", 0.0)) or (
         1.0 / float(np.median(np.diff(ds["time"].values))) if n_time > 1 else 0.0
     )
@@ -147,18 +189,18 @@ def track_command(
         try:
             seconds = to_si(window, "s", field="--window")
         except ValueError as exc:
-            _fail(exc)
+            fail(exc)
         if not frame_rate > 0 or seconds <= 0:
-            _fail(f"--window: needs a positive window and a frame rate in the telemetry (got {window!r})")
+            fail(f"--window: needs a positive window and a frame rate in the telemetry (got {window!r})")
         n_window = int(round(seconds * frame_rate))
-        if not 8 <= n_window <= n_time:
-            _fail(f"--window: {window!r} is {n_window} frames; allowed 8 to {n_time} (the file's length)")
+        if not MIN_TRACK_FRAMES <= n_window <= n_time:
+            fail(f"--window: {window!r} is {n_window} frames; allowed {MIN_TRACK_FRAMES} to {n_time} (the file's length)")
     noise = ds["noise_variance"].values if "noise_variance" in ds else None
     photons = ds["photons"].values if "photons" in ds else None
     if noise is not None and noise.shape != (n_band, n_mode):
-        _fail(f"{telemetry}: noise_variance has shape {noise.shape}, expected (band, mode) = {(n_band, n_mode)}")
+        fail(f"{telemetry}: noise_variance has shape {noise.shape}, expected (band, mode) = {(n_band, n_mode)}")
     if method == "tls" and noise is None and photons is None:
-        _fail(
+        fail(
             f"{telemetry}: --method tls needs the noise variances: a noise_variance (band, mode) "
             "variable or per-band photon counts photons (time, band); neither is in the file"
         )
@@ -171,10 +213,13 @@ def track_command(
         )
     table = None
     if lut is not None:
+        if not lut.is_file():
+            fail(f"--lut {lut}: {'is a folder' if lut.is_dir() else 'file not found'}; give an og-lut table (.nc)")
         try:
             table = load_lut(lut)
-        except (OSError, ValueError) as exc:
-            _fail(f"--lut {lut}: {exc}")
+        except Exception as exc:  # noqa: BLE001 - any reader failure becomes one clear line
+            fail(f"--lut {lut}: not a readable NetCDF look-up table ({exc.__class__.__name__}: {exc})")
+        _check_lut(table, lut)
         _check_lut_matches(lut, table, ds, bands, n_mode)
     tracker = OpticalGainTracker(
         n_band, n_mode, method=method,
@@ -225,9 +270,9 @@ def _check_lut_matches(path: Path, table, ds, bands: list[str], n_mode: int) -> 
 
     lut_bands = [str(b) for b in table["band"].values]
     if lut_bands != bands:
-        _fail(f"--lut {path}: bands {lut_bands} do not match the telemetry's {bands}")
+        fail(f"--lut {path}: bands {lut_bands} do not match the telemetry's {bands}")
     if table.sizes["mode"] < n_mode:
-        _fail(f"--lut {path}: {table.sizes['mode']} modes, the telemetry has {n_mode}")
+        fail(f"--lut {path}: {table.sizes['mode']} modes, the telemetry has {n_mode}")
     text = ds.attrs.get("config")
     if not text or "config_hash" not in table.attrs:
         return
@@ -237,12 +282,12 @@ def _check_lut_matches(path: Path, table, ds, bands: list[str], n_mode: int) -> 
         return  # a configuration this version cannot read: bands and modes were checked
     want, have = config_key(cfg), str(table.attrs["config_hash"])
     if want != have:
-        _fail(
+        fail(
             f"--lut {path}: made for another system (config hash {have}, the telemetry's is {want}: "
             "telescope, pyramid, DM or L0 differ); rebuild it with polypwfs og-lut on the run's configuration"
         )
     if table.sizes["mode"] != n_mode:
-        _fail(f"--lut {path}: {table.sizes['mode']} modes, the telemetry has {n_mode}")
+        fail(f"--lut {path}: {table.sizes['mode']} modes, the telemetry has {n_mode}")
 
 
 def register(app: typer.Typer) -> None:

@@ -8,7 +8,8 @@ from pathlib import Path
 import typer
 from rich.progress import Progress
 
-from ..config import ConfigError, load_config, load_preset
+from ..config import ConfigError, SystemConfig, load_config, load_preset
+from . import check_output_dir, fail
 from .progress import console, make_progress
 
 
@@ -35,10 +36,15 @@ def run_with_progress(config, *, label: str = "", progress: Progress | None = No
 
 
 
-def fail(message: str) -> None:
-    """Print one line to stderr and exit with status 2."""
-    console.print(f"[red]error:[/red] {message}", highlight=False, soft_wrap=True)
-    raise typer.Exit(code=2)
+def check_resources(config: SystemConfig, out: Path, *, what: str = "building and running the system") -> None:
+    """Before any work: the memory the build and run need, and a writable ``--out`` folder."""
+    from ..memory import build_memory, check_memory
+
+    try:
+        check_memory(build_memory(config), what)
+    except ValueError as exc:
+        fail(exc)
+    check_output_dir(out, "--out")
 
 
 def register(app: typer.Typer) -> None:
@@ -55,6 +61,7 @@ def register(app: typer.Typer) -> None:
             cfg = load_config(config)
         except ConfigError as exc:
             fail(str(exc))
+        check_resources(cfg, out)
         console.print(
             f"{cfg.name}: building the system, then {cfg.n_frames} frames at {cfg.control.frame_rate:g} Hz; "
             "the bars show the time left",
@@ -76,7 +83,8 @@ def register(app: typer.Typer) -> None:
         try:
             cfg = load_preset(preset)
         except ConfigError as exc:
-            fail(str(exc))
+            fail(str(exc).replace("preset: ", "--preset: ", 1))
+        check_resources(cfg, out)
         console.print(
             f"{cfg.name}: build, look-up table, then two closed loops of {cfg.n_frames} frames "
             f"(tracking only, tracking + compensation); about {DEMO_SECONDS} s on 2 free cores for the demo preset",
@@ -86,4 +94,4 @@ def register(app: typer.Typer) -> None:
         console.print(f"wrote {path}")
 
 
-__all__ = ["register", "run_with_progress", "fail"]
+__all__ = ["register", "run_with_progress", "fail", "check_resources"]

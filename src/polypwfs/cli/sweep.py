@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import sys
-import tempfile
 import time
 from pathlib import Path
 from typing import Callable
@@ -17,24 +16,12 @@ import typer
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
+from . import check_output_dir
 from .run import fail
 
 console = Console(stderr=True)
 
-__all__ = ["register", "check_out", "sweep_progress"]
-
-
-def check_out(out: Path) -> Path:
-    """``--out`` must be a folder this process can write (created if missing); checked first."""
-    if out.exists() and not out.is_dir():
-        fail(f"--out: {out} exists and is not a folder")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        with tempfile.NamedTemporaryFile(dir=out, prefix=".write-test-"):
-            pass
-    except OSError as exc:
-        fail(f"--out: cannot write into {out} ({exc.strerror})")
-    return out
+__all__ = ["register", "sweep_progress"]
 
 
 def _check_cluster(workers: int | None, scheduler: str | None) -> None:
@@ -141,7 +128,7 @@ def register(app: typer.Typer) -> None:
             check_spec(parsed, root)
         except SpecError as exc:
             fail(f"{spec}: {exc}")
-        check_out(out)
+        check_output_dir(out, "--out")
         with sweep_progress(parsed.name) as progress:
             results = run_sweep(spec, out, workers=workers, scheduler=scheduler, cache=cache, progress=progress)
         _finish(results, {"results": str(Path(out) / "results.nc")})
@@ -167,7 +154,7 @@ def register(app: typer.Typer) -> None:
         _check_cluster(workers, scheduler)
         if out is None:
             fail("--out: required (the folder of the study's cases and results)")
-        check_out(out)
+        check_output_dir(out, "--out")
         if not isinstance(study, Study):  # a function study: it runs here, resumable through its own files
             if workers is not None or scheduler is not None or cache is not None:
                 fail(f"--workers/--scheduler/--cache: study {name} is not a sweep; it runs in this process")
