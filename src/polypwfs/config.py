@@ -207,7 +207,9 @@ class _Section(BaseModel):
         return to_si(value, unit, field=info.field_name)
 
     @model_validator(mode="after")
-    def _explicit_fields(self) -> "_Section":
+    def _explicit_fields(self, info: ValidationInfo) -> "_Section":
+        if info.context and info.context.get("dump"):
+            return self  # a full dump of a valid configuration (validate_config(..., dump=True))
         rules = _field_rules(type(self))
         given = self.model_fields_set
         for name in [n for n in rules if n in given]:  # declaration order: a stable first error
@@ -590,8 +592,11 @@ class SystemConfig(_Section):
         """Number of loop frames: duration x frame rate."""
         return max(1, int(round(self.run.duration * self.control.frame_rate)))
 
-    def to_dict(self) -> dict[str, Any]:
-        return self.model_dump(mode="json")
+    def to_dict(self, *, explicit: bool = False) -> dict[str, Any]:
+        """Every field (JSON types); ``explicit=True``: only the fields set in the preset, the
+        file or :meth:`updated` -- the form that validates back to an identical configuration,
+        explicit fields included (to send a configuration to another process)."""
+        return self.model_dump(mode="json", exclude_unset=explicit)
 
     def to_yaml(self) -> str:
         return yaml.safe_dump(self.to_dict(), sort_keys=False)
@@ -679,12 +684,17 @@ def _format_error(exc: ValidationError) -> str:
     return "; ".join(" ".join(line.split()) for line in lines)
 
 
-def validate_config(data: dict[str, Any]) -> SystemConfig:
-    """Validate a mapping into a :class:`SystemConfig`, raising :class:`ConfigError`."""
+def validate_config(data: dict[str, Any], *, dump: bool = False) -> SystemConfig:
+    """Validate a mapping into a :class:`SystemConfig`, raising :class:`ConfigError`.
+
+    ``dump=True``: ``data`` is a full dump of a configuration (:meth:`SystemConfig.to_dict`, the
+    ``config`` attribute of telemetry, a sweep case): every field is written, so the rules on
+    explicitly set fields (``Requires``, ``Rescales``) are not applied; every other check is.
+    """
     if not isinstance(data, dict):
         raise ConfigError(f"config: expected a mapping, got {type(data).__name__}")
     try:
-        return SystemConfig.model_validate(data)
+        return SystemConfig.model_validate(data, context={"dump": True} if dump else None)
     except ValidationError as exc:
         raise ConfigError(_format_error(exc)) from None
 

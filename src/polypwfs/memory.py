@@ -90,7 +90,10 @@ def _sizes(config) -> dict[str, float]:
 
     tel, pyr, dm = config.telescope, config.pyramid, config.dm
     n = tel.resolution
-    n_band = len(resolve_bands(pyr.bands, colour_case=pyr.colour_case))
+    from .wfs.sensor import wavelengths_per_band
+
+    bands = resolve_bands(pyr.bands, colour_case=pyr.colour_case)
+    n_band = len(bands)
     return {
         "N": n,
         "n_px": math.pi / 4 * n * n,
@@ -98,7 +101,7 @@ def _sizes(config) -> dict[str, float]:
         "n_act": dm.n_actuators**2,
         "n_mode": dm.n_modes,
         "n_band": n_band,
-        "n_wl": n_band * pyr.wavelengths_per_band,
+        "n_wl": sum(wavelengths_per_band(bands, pyr.wavelengths_per_band)),
         "n_sig": (4 if pyr.signal == "intensities" else 2) * pyr.n_pixels**2,
         "M": 2 * pyr.samples_per_pixel * (pyr.n_pixels + pyr.pupil_separation) + 8,
     }

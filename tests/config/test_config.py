@@ -150,3 +150,15 @@ def test_updated_lets_a_change_win_over_what_it_contradicts():
     assert back.pyramid.colour_case is None and back.pyramid.bands == ("J", "H")
     single = demo.updated(**{"atmosphere.profile": "single", "atmosphere.single_layer_wind_speed": 7.0})
     assert single.atmosphere.mean_wind_speed is None and single.atmosphere.single_layer_wind_speed == 7.0
+
+
+def test_a_full_dump_validates_back_to_the_same_configuration():
+    """Telemetry attributes and sweep payloads hold every field: validated as a dump, the rules
+    on explicitly set fields do not refuse it (as a user's file, the same dict is refused)."""
+    from polypwfs.config import ConfigError, validate_config
+
+    for name in ("demo", "keck2-paper", "keck2-limiting-magnitude"):
+        cfg = load_preset(name)
+        assert validate_config(cfg.to_dict(), dump=True) == cfg
+    with pytest.raises(ConfigError, match="layers: used only when profile is 'custom'"):
+        validate_config(load_preset("demo").to_dict())

@@ -3,6 +3,8 @@
 import numpy as np
 import pytest
 
+from polypwfs.studies import IDEAL_NOISE_FREE
+
 from polypwfs.atmosphere.screens import Atmosphere
 from polypwfs.config import load_preset
 from polypwfs.optics.ncpa import (
@@ -40,7 +42,10 @@ def test_chromatic_estimate_removes_the_common_part():
 def one_band():
     # demo optics, one band (J), 40 modes; fitting-error screens: the atmosphere minus its
     # projection on the controlled modes
-    cfg = load_preset("demo").updated(**{"pyramid.bands": ["J"], "dm.n_modes": 40})
+    cfg = load_preset("demo").updated(**{
+        **IDEAL_NOISE_FREE, "pyramid.bands": ["J"], "dm.n_modes": 40,
+        "optical_gain.tracking": False, "optical_gain.compensation": False,  # one band: no ratios
+    })
     system = build(cfg)
     atm = Atmosphere.from_config(cfg.atmosphere, cfg.telescope, np.random.default_rng(2))
     screens = []

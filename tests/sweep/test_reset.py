@@ -10,6 +10,7 @@ SMALL = {
     "source.magnitude": None, "detector.kind": "ideal",  # flux-normalised, linear: the IM is source-free
     "dm.n_modes": 10, "run.duration": "0.03 s", "run.settle_time": "0.01 s", "pyramid.bands": ["J", "H"],
     "optical_gain.tracking": False, "optical_gain.compensation": False,
+    "pyramid.wavelengths_per_band": 1,  # one wavelength per band: the spectral type sets rates only
 }
 
 
@@ -57,3 +58,6 @@ def test_reset_refuses_fields_that_need_a_rebuild(noise_free):
 
     assert needs_rebuild("source.spectral_type", wide) and not needs_rebuild("source.spectral_type", noise_free.config)
     assert not needs_rebuild("source.magnitude", wide)
+    # the default sampling puts 3 wavelengths in H (wider than 15% of its centre): a rebuild
+    default = noise_free.config.updated(**{"pyramid.wavelengths_per_band": None})
+    assert needs_rebuild("source.spectral_type", default)

@@ -86,7 +86,7 @@ def test_study_help_lists_every_study_and_out_is_checked_first(tmp_path):
     not_a_folder = tmp_path / "file"
     not_a_folder.write_text("x")
     res = CliRunner().invoke(app, ["study", "band_loops", "--size", "ci", "--out", str(not_a_folder)])
-    assert res.exit_code == 2 and res.output.strip() == f"error: --out: {not_a_folder} exists and is not a folder"
+    assert res.exit_code == 2 and res.output.strip() == f"error: --out: {str(not_a_folder)!r} exists and is not a folder; give a writable folder"
 
 
 def test_function_studies_registered_the_old_way_still_run(tmp_path, monkeypatch):

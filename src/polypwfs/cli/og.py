@@ -277,7 +277,7 @@ def _check_lut_matches(path: Path, table, ds, bands: list[str], n_mode: int) -> 
     if not text or "config_hash" not in table.attrs:
         return
     try:
-        cfg = validate_config(yaml.safe_load(text))
+        cfg = validate_config(yaml.safe_load(text), dump=True)
     except (ConfigError, yaml.YAMLError):
         return  # a configuration this version cannot read: bands and modes were checked
     want, have = config_key(cfg), str(table.attrs["config_hash"])

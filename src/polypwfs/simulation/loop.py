@@ -83,13 +83,10 @@ def needs_rebuild(key: str, config: SystemConfig) -> bool:
 
 def _several_wavelengths_per_band(config: SystemConfig) -> bool:
     """Whether any band is simulated at more than one wavelength (weighted by the spectrum)."""
-    from ..wfs.sensor import default_wavelengths_per_band
+    from ..wfs.sensor import wavelengths_per_band
 
-    per_band = config.pyramid.wavelengths_per_band
-    if per_band is not None:
-        return per_band > 1
     bands = resolve_bands(config.pyramid.bands, colour_case=config.pyramid.colour_case)
-    return any(default_wavelengths_per_band(band) > 1 for band in bands)
+    return max(wavelengths_per_band(bands, config.pyramid.wavelengths_per_band)) > 1
 
 
 def _draw_seeds(seed: int) -> dict[str, int]:

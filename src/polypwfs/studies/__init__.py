@@ -22,7 +22,14 @@ from typing import Callable
 
 import yaml
 
-__all__ = ["Study", "STUDIES", "register", "get_study", "list_studies"]
+__all__ = ["Study", "STUDIES", "register", "get_study", "list_studies", "IDEAL_NOISE_FREE"]
+
+IDEAL_NOISE_FREE = {"source.magnitude": None, "detector.kind": "ideal", "pyramid.wavelengths_per_band": 1}
+"""Overrides taking the ``demo`` preset (photon noise through the MEC MKID; H, wider than 15% of
+its centre, sampled at 3 wavelengths) back to a noise-free ideal photon counter with one
+wavelength per band: the system of the studies beyond the paper that start from the demo optics
+(``ncpa``, ``star_colour``, ``segment_phasing``, ``pupil_dispersion``; ``adc_feedback`` keeps its
+own photon noise), and the one their committed results were computed on."""
 
 STUDIES: dict[str, Callable] = {}
 """Function studies registered with :func:`register` (filled as their modules are imported)."""

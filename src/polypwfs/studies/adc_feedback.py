@@ -46,6 +46,7 @@ def study_config(size: str = "full", **changes):
     base = {
         "telescope.diameter": 10.0, "atmosphere.r0": 0.16, "source.magnitude": 10.0, "source.spectral_type": "G2V",
         "optical_gain.tracking": False, "optical_gain.compensation": False,
+        "detector.kind": "ideal", "pyramid.wavelengths_per_band": 1,  # as the committed results
         "adc.enabled": True, "adc.zenith_angle": 45.0, "adc.set_zenith_angle": 30.0, "run.settle_time": 0.0,
         "run.duration": 10.0 if size == "full" else 0.5,
     }

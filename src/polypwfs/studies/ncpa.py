@@ -83,7 +83,9 @@ def sky_optical_gains(system: AOSystem, screens: np.ndarray) -> np.ndarray:
 
 def _system(size: str) -> tuple[SystemConfig, int, int]:
     """Configuration, loop frames and number of screens."""
-    cfg = load_preset("demo")
+    from . import IDEAL_NOISE_FREE
+
+    cfg = load_preset("demo").updated(**IDEAL_NOISE_FREE)
     if size == "ci":
         # the demo optics with 40 modes, 0.4 s of loop (two r0 fits), 2 screens (4 with signs)
         cfg = cfg.updated(**{"dm.n_modes": 40, "optical_gain.r0_points": 10})

@@ -98,8 +98,10 @@ def sensitivities(bp: BandedPyramid, maps: np.ndarray, kind: str, photon_fractio
 
 def _setup(size: str):
     s = SIZES[size]
+    from . import IDEAL_NOISE_FREE
+
     cfg = load_preset("demo").updated(**{
-        "telescope.resolution": s["resolution"], "pyramid.n_pixels": s["n_pixels"],
+        **IDEAL_NOISE_FREE, "telescope.resolution": s["resolution"], "pyramid.n_pixels": s["n_pixels"],
         "dm.n_actuators": s["n_actuators"], "dm.n_modes": s["n_modes"],
     })
     pupil = pupil_from_config(cfg.telescope)

@@ -61,7 +61,9 @@ MULTI_SEGMENTS = (8, 3, 20, 30)
 
 def _system(size: str) -> tuple[SystemConfig, int, int, int]:
     """Configuration, scanned pistons, noise trials per small piston, several-segment trials."""
-    base = load_preset("demo").updated(**{"telescope.diameter": 11.0, "telescope.pupil": "keck"})
+    from . import IDEAL_NOISE_FREE
+
+    base = load_preset("demo").updated(**{**IDEAL_NOISE_FREE, "telescope.diameter": 11.0, "telescope.pupil": "keck"})
     if size == "ci":
         return base.updated(**{"telescope.resolution": 88, "pyramid.n_pixels": 22}), 61, 20, 2
     return base.updated(**{"telescope.resolution": 176, "pyramid.n_pixels": 44}), 241, 100, 10

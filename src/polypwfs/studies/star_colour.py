@@ -175,12 +175,14 @@ def sensitivity_slope(im_mono: np.ndarray, wavelengths: np.ndarray) -> np.ndarra
 
 
 def _system(size: str) -> SystemConfig:
+    from . import IDEAL_NOISE_FREE
+
     if size == "ci":
         # half the demo's pupil sampling: 40 px, 10 px per pupil image, 45 modes (radial orders <= 8)
         return load_preset("demo").updated(**{
-            "telescope.resolution": 40, "pyramid.n_pixels": 10, "dm.n_actuators": 11, "dm.n_modes": 45,
+            **IDEAL_NOISE_FREE, "telescope.resolution": 40, "pyramid.n_pixels": 10, "dm.n_actuators": 11, "dm.n_modes": 45,
         })
-    return load_preset("demo")
+    return load_preset("demo").updated(**IDEAL_NOISE_FREE)
 
 
 def analyse_star_colour(

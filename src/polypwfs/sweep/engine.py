@@ -426,7 +426,7 @@ def _compute(spec, root, todo, out, cache_dir, client, workers, scheduler, emit,
             break
         cfg = build_config(case.config, reference)
         key = group_key(cfg, threads, fft)
-        groups.setdefault(key, {"key": key, "config": cfg.to_dict(), "threads": threads, "fft": fft, "cache": str(cache_dir),
+        groups.setdefault(key, {"key": key, "config": cfg.to_dict(explicit=True), "threads": threads, "fft": fft, "cache": str(cache_dir),
                                 "path": str(cache_dir / "systems" / f"{key}.pkl")})
         members.setdefault(key, []).append(case)
     with ExitStack() as stack:
@@ -454,7 +454,7 @@ def _compute(spec, root, todo, out, cache_dir, client, workers, scheduler, emit,
                     lk = lut_key(case.config, _lut_grid(case.config))
                     if lk not in seen:
                         seen.add(lk)
-                        luts.append(case.config.to_dict())
+                        luts.append(case.config.to_dict(explicit=True))
             group_futures[key] = client.submit(prepare_group, info, luts, key=f"polypwfs-prepare-{key}",
                                                pure=False, retries=spec.retries)
         case_futures = {}
@@ -463,7 +463,7 @@ def _compute(spec, root, todo, out, cache_dir, client, workers, scheduler, emit,
         for case in order:
             key = group_of.get(case.case_id)
             payload = {
-                "config": case.config.to_dict(), "params": case.params, "coords": case.si, "task": spec.task,
+                "config": case.config.to_dict(explicit=True), "params": case.params, "coords": case.si, "task": spec.task,
                 "step": spec.hooks.step, "save": list(spec.save), "case_id": case.case_id, "cache": str(cache_dir),
             }
             fut = client.submit(run_case, payload, group_futures.get(key), key=f"polypwfs-case-{case.case_id}",

@@ -245,11 +245,17 @@ def _short(value: Any) -> str:
 
 
 def fft_backend(spec: SweepSpec) -> str:
-    """The pyramid's FFT library for every case: the spec's, else the first installed on the
-    driver (results agree between libraries to 1e-5 only, so it is part of a case's identity)."""
+    """The pyramid's FFT library for every case: the spec's, else scipy.fft.
+
+    Results agree between libraries to 1e-5 only, so the library is part of a case's identity.
+    The default is scipy.fft (pocketfft), whose transforms are the same in every process: FFTW
+    (``fft_backend: pyfftw``, about 1.5x faster per frame) plans with ``FFTW_MEASURE``, which
+    times candidate algorithms, so two worker processes may pick different plans and differ in
+    the last bits; choose it where that speed matters more than bit-identical reruns.
+    """
     from ..optics.fourier import resolve_fft_backend
 
-    return resolve_fft_backend(spec.fft_backend)
+    return resolve_fft_backend(spec.fft_backend or "scipy")
 
 
 def reference_config(spec: SweepSpec, root: Path) -> SystemConfig:

@@ -23,6 +23,7 @@ __all__ = [
     "SpectralSampling",
     "spectral_sampling",
     "default_wavelengths_per_band",
+    "wavelengths_per_band",
     "WIDE_BAND_FRACTION",
     "WIDE_BAND_WAVELENGTHS",
     "band_average_matrix",
@@ -46,6 +47,12 @@ def default_wavelengths_per_band(band: Band) -> int:
     """
     wide = (band.end_m - band.start_m) > WIDE_BAND_FRACTION * band.centre_m
     return WIDE_BAND_WAVELENGTHS if (len(band.members) > 1 or wide) else 1
+
+
+def wavelengths_per_band(bands: Sequence[Band], per_band: int | None) -> list[int]:
+    """Simulated wavelengths of each band: ``per_band`` for every band, or (None) the default
+    of :func:`default_wavelengths_per_band`."""
+    return [default_wavelengths_per_band(b) if per_band is None else int(per_band) for b in bands]
 
 
 
@@ -91,7 +98,7 @@ def spectral_sampling(
     ``per_band=None``: :func:`default_wavelengths_per_band` for each band."""
     wls, idx, wts = [], [], []
     for i, band in enumerate(bands):
-        n = default_wavelengths_per_band(band) if per_band is None else int(per_band)
+        n = wavelengths_per_band([band], per_band)[0]
         if n > 1 and spectral_type is not None:
             from ..spectral.photometry import band_sub_wavelengths
 
