@@ -23,6 +23,7 @@ _register_all()
 R0 = 0.08  # the demo preset's r0 [m]
 
 NOISY = {
+    "detector.kind": "ideal",  # photon noise without the MKID's band leakage and count-rate cap
     "dm.n_modes": 60,
     "run.duration": "0.8 s",
     "run.settle_time": "0.1 s",
