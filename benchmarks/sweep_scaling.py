@@ -25,7 +25,7 @@ from pathlib import Path
 SPEC = {
     "name": "sweep_scaling",
     "base": "demo",
-    "set": {"source.magnitude": None, "detector.kind": "ideal", "run.duration": "0.5 s", "run.settle_time": "0.1 s", "optical_gain.tracking": False, "optical_gain.compensation": False},
+    "set": {"source.magnitude": None, "detector.kind": "ideal", "pyramid.wavelengths_per_band": 1, "run.duration": "0.5 s", "run.settle_time": "0.1 s", "optical_gain.tracking": False, "optical_gain.compensation": False},
     "grid": {"pyramid.bands": [["Z", "Y"], ["J", "H"]], "atmosphere.r0": ["8 cm", "10 cm", "12 cm", "16 cm"]},
 }
 
