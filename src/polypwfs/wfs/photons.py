@@ -44,6 +44,8 @@ from typing import Any, Callable, Iterator, Sequence
 
 import numpy as np
 
+from ..memory import available_memory
+
 __all__ = [
     "PhotonFileError",
     "BeamMap",
@@ -1275,22 +1277,6 @@ class BinningError(ValueError):
     def __init__(self, field: str, problem: str) -> None:
         super().__init__(f"{field}: {problem}")
         self.field, self.problem = field, problem
-
-
-def available_memory() -> int:
-    """Memory available to a new allocation [bytes]: ``MemAvailable`` of /proc/meminfo (Linux),
-    else the free physical pages."""
-    try:
-        with open("/proc/meminfo") as f:
-            for line in f:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except OSError:
-        pass
-    try:
-        return int(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
-    except (ValueError, OSError, AttributeError):
-        return 1 << 62  # unknown: do not refuse
 
 
 def _format_bytes(n: float) -> str:
