@@ -190,6 +190,24 @@ def _loop_task(system, config, payload: dict) -> tuple[dict, Any]:
         out["r0_mean_m"] = float(np.mean(r0[keep])) if keep.any() else float("nan")
         out["r0_std_m"] = float(np.std(r0[keep])) if keep.any() else float("nan")
         out["r0_fits"] = int(keep.sum())
+    if "ratio_tracked" in tel and "ratio_true" in tel:
+        # rms over the non-reference bands and the modes of (tracked ratio, averaged over the run
+        # after the first window) - (true ratio from the closed-loop PSF of the last frames)
+        t = tel["og_time"].values
+        keep = t > config.optical_gain.window
+        tracked = tel["ratio_tracked"].values[keep] if keep.any() else tel["ratio_tracked"].values[-1:]
+        with np.errstate(invalid="ignore"):
+            mean = np.nanmean(tracked, axis=0) if np.isfinite(tracked).any() else np.full(tracked.shape[1:], np.nan)
+        true = tel["ratio_true"].values
+        ref = np.all(np.isclose(true, 1.0) | ~np.isfinite(true), axis=1)  # the reference band
+        err = (mean - true)[~ref]
+        out["ratio_rms_error"] = float(np.sqrt(np.nanmean(err**2))) if np.isfinite(err).any() else float("nan")
+    if "og" in payload["save"]:
+        for name in ("ratio_tracked", "r0_fit", "optical_gains", "og_true", "ratio_true"):
+            if name in tel:
+                da = tel[name]
+                out[f"og_{name}" if not name.startswith("og_") else name] = xr.DataArray(
+                    da.values, dims=da.dims, coords={d: tel[d].values for d in da.dims if d in tel.coords}, attrs=da.attrs)
     if "psd" in payload["save"] and result.psd is not None:
         out["psd"] = xr.DataArray(result.psd, dims=["psd_frequency"], coords={"psd_frequency": result.psd_frequency},
                                   attrs={"units": "m2 m2", "long_name": "residual OPD PSD, radially averaged"})
