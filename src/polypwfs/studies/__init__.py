@@ -48,29 +48,60 @@ def register(name: str):
 
 @dataclass(frozen=True)
 class Study:
-    """A shipped sweep spec and the analysis of its results."""
+    """A shipped sweep spec, the analysis of its results, and its figure.
+
+    ``analyse(results) -> dict`` gives the study's table, written as ``headline.json``;
+    ``plot(results) -> matplotlib Figure`` (optional) draws ``figure.png``, like the paper's
+    figure (same axes, units and legend). ``source`` names another study whose sweep this one
+    analyses (``residual_psd`` reads the runs of ``limiting_magnitude``): its spec is used, and
+    the sweep runs in ``sweep_dir`` (the reproduction report passes the source study's folder,
+    so the runs are shared).
+    """
 
     name: str
     analyse: Callable
+    plot: Callable | None = None
+    source: str | None = None
 
     def spec(self, size: str = "full") -> dict:
         """The study's spec as a mapping (``size``: ``"full"`` or ``"ci"``)."""
         suffix = ".yaml" if size == "full" else ".ci.yaml"
-        text = (resources.files("polypwfs.studies") / "specs" / f"{self.name}{suffix}").read_text()
+        name = self.source or self.name
+        text = (resources.files("polypwfs.studies") / "specs" / f"{name}{suffix}").read_text()
         return yaml.safe_load(text)
 
-    def run(self, out: str | Path, *, size: str = "full", client=None, workers=None, scheduler=None, cache=None, progress=None):
-        """Run the sweep into ``out`` and analyse it; returns ``(table, results)``."""
+    def run(self, out: str | Path, *, size: str = "full", client=None, workers=None, scheduler=None, cache=None,
+            progress=None, sweep_dir: str | Path | None = None):
+        """Run the sweep (into ``sweep_dir``, default ``out``), analyse it, write ``headline.json``
+        and ``figure.png`` into ``out``; returns ``(table, results)``. Cases already in the
+        sweep folder are not recomputed."""
+        from ..io import atomic_path, write_json
         from ..sweep import run_sweep
 
-        results = run_sweep(self.spec(size), out, client, workers=workers, scheduler=scheduler, cache=cache, progress=progress)
-        return self.analyse(results), results
+        out = Path(out)
+        results = run_sweep(self.spec(size), sweep_dir or out, client, workers=workers, scheduler=scheduler, cache=cache,
+                            progress=progress)
+        table = self.analyse(results)
+        out.mkdir(parents=True, exist_ok=True)
+        if self.plot is not None:
+            import matplotlib
+
+            matplotlib.use("Agg")
+            import matplotlib.pyplot as plt
+
+            fig = self.plot(results)
+            with atomic_path(out / "figure.png") as tmp:
+                fig.savefig(tmp, dpi=110, format="png")
+            plt.close(fig)
+        write_json(out / "headline.json", table)  # last: its presence marks a finished study
+        return table, results
 
     def __call__(self, out: str | Path, *, size: str = "full", **kwargs) -> dict:
         """Run and return the study's table."""
         return self.run(out, size=size, **kwargs)[0]
 
 
+_SOURCE = re.compile(r"""^SOURCE\s*=\s*["'][\w-]+["']""", re.M)
 _REGISTER = re.compile(r"""^@register\(\s*["']([\w-]+)["']\s*\)""", re.M)
 
 
@@ -86,6 +117,8 @@ def _catalogue() -> dict[str, tuple[str, str]]:
         if f.name.endswith(".yaml") and not name.endswith(".ci") and name in modules:
             found[name] = (name, "sweep")
     for module, text in modules.items():
+        if _SOURCE.search(text):  # analyses another study's sweep (``SOURCE = "name"``)
+            found[module] = (module, "sweep")
         for name in _REGISTER.findall(text):
             found.setdefault(name, (module, "function"))
     out = {}
@@ -108,4 +141,4 @@ def get_study(name: str) -> Study | Callable:
     module = importlib.import_module(f"{__name__}.{catalogue[name][0]}")
     if name in STUDIES:
         return STUDIES[name]
-    return Study(name, module.analyse)
+    return Study(name, module.analyse, getattr(module, "plot", None), getattr(module, "SOURCE", None))
