@@ -7,9 +7,13 @@ cache, on a LocalCluster started beforehand (1 thread per worker), so the wall t
 two calibrations, the cases, the scheduling and the I/O, and not the cluster's start.
 
 Prints one JSON line: cases, wall_1_s, wall_2_s, speedup_2_workers, calibrations (per run),
-overhead_fraction = (wall_1_s - calibration time - sum of the cases' in-worker wall times) /
-sum of the cases' in-worker wall times (the per-case scheduling and I/O overhead on 1 worker),
-case_s (mean in-worker wall time of a case) and the load average.
+overhead_fraction = (wall_1_s - calibration time - fixed driver costs - sum of the cases' in-worker
+wall times) / sum of the cases' in-worker wall times (the per-case scheduling and I/O overhead on
+1 worker: submission, transfer, the driver's atomic write of each case file), fixed_s (the
+per-sweep driver costs, paid once whatever the number of cases: spec expansion and resume check,
+grouping and submission, the final assembly of results.nc), total_overhead_fraction (everything
+but calibration and cases, per case time), case_s (mean in-worker wall time of a case) and the
+load average.
 """
 
 from __future__ import annotations
@@ -49,7 +53,9 @@ def main() -> dict:
         wall_1, summary_1, ds_1 = timed_sweep(1, Path(tmp))
         wall_2, summary_2, ds_2 = timed_sweep(2, Path(tmp))
     case_total = float(ds_1["case_wall_s"].sum())
-    overhead = (wall_1 - summary_1["prepare_s"] - case_total) / case_total
+    fixed = summary_1["driver_setup_s"] + summary_1["assemble_s"]
+    overhead = (wall_1 - summary_1["prepare_s"] - fixed - case_total) / case_total
+    total_overhead = (wall_1 - summary_1["prepare_s"] - case_total) / case_total
     return {
         "benchmark": "sweep_scaling",
         "cases": int(ds_1.attrs["n_cases"]),
@@ -59,6 +65,8 @@ def main() -> dict:
         "calibrations": summary_2["calibrations"],
         "calibrations_1_worker": summary_1["calibrations"],
         "overhead_fraction": round(overhead, 4),
+        "fixed_s": round(fixed, 3),
+        "total_overhead_fraction": round(total_overhead, 4),
         "case_s": round(case_total / int(ds_1.attrs["n_cases"]), 3),
         "calibration_s": round(summary_1["prepare_s"], 2),
         "failed": summary_1["failed"] + summary_2["failed"],

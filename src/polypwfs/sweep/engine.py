@@ -419,10 +419,16 @@ def run_sweep(
     resumed = len(cases) - len(todo)
     summary = {"cases": len(cases), "resumed": resumed, "computed": 0, "failed": 0, "calibrations": 0, "luts_built": 0, "prepare_s": 0.0}
     emit({"event": "start", "total": len(cases), "done": resumed, "dashboard": None})
+    t_compute = time.perf_counter()
     if todo:
         summary.update(_compute(spec, root, todo, out, cache_dir, client, workers, scheduler, emit, len(cases), resumed))
+    t_assemble = time.perf_counter()
     results = assemble_results(spec, cases, out)
     save_dataset(results, out / "results.nc")
+    # fixed (per-sweep, not per-case) driver costs: spec expansion and resume check, grouping and
+    # submission, and the final assembly of results.nc
+    summary["driver_setup_s"] = round(summary.get("driver_setup_s", 0.0) + t_compute - t_start, 3)
+    summary["assemble_s"] = round(time.perf_counter() - t_assemble, 3)
     summary["failed"] = int(results["status"].sum())
     summary["wall_s"] = round(time.perf_counter() - t_start, 3)
     write_json(out / "summary.json", summary)
@@ -435,6 +441,7 @@ def _compute(spec, root, todo, out, cache_dir, client, workers, scheduler, emit,
 
     from dask.distributed import Client, LocalCluster, as_completed
 
+    t_enter = time.perf_counter()
     reference = reference_config(spec, root)
     threads, fft = spec.threads_per_case, fft_backend(spec)
     groups: dict[str, dict] = {}
@@ -447,7 +454,9 @@ def _compute(spec, root, todo, out, cache_dir, client, workers, scheduler, emit,
         groups.setdefault(key, {"key": key, "config": cfg.to_dict(explicit=True), "threads": threads, "fft": fft, "cache": str(cache_dir),
                                 "path": str(cache_dir / "systems" / f"{key}.pkl")})
         members.setdefault(key, []).append(case)
+    cluster_s = 0.0
     with ExitStack() as stack:
+        t_cluster = time.perf_counter()
         if client is None:
             if scheduler:
                 client = stack.enter_context(Client(scheduler))
@@ -460,6 +469,7 @@ def _compute(spec, root, todo, out, cache_dir, client, workers, scheduler, emit,
                     silence_logs=logging.ERROR,
                 ))
                 client = stack.enter_context(Client(cluster))
+        cluster_s = time.perf_counter() - t_cluster
         emit({"event": "start", "total": total, "done": resumed, "dashboard": client.dashboard_link})
         from ..optical_gain.lut import lut_key
 
@@ -487,7 +497,9 @@ def _compute(spec, root, todo, out, cache_dir, client, workers, scheduler, emit,
             fut = client.submit(run_case, payload, group_futures.get(key), key=f"polypwfs-case-{case.case_id}",
                                 pure=False, retries=spec.retries)
             case_futures[fut] = case
-        counts = {"computed": 0, "failed": 0, "calibrations": 0, "luts_built": 0, "prepare_s": 0.0}
+        counts = {"computed": 0, "failed": 0, "calibrations": 0, "luts_built": 0, "prepare_s": 0.0,
+                  "cluster_start_s": round(cluster_s, 3),
+                  "driver_setup_s": round(time.perf_counter() - t_enter - cluster_s, 3)}
         done = resumed
         for fut in as_completed(list(case_futures)):
             case = case_futures.pop(fut)
