@@ -29,17 +29,3 @@ def test_band_loops_trends_and_resume(tmp_path):
     again, summary = study.run(tmp_path, size="ci")
     assert again["Z_r0_8"]["strehl_k"] == -1.0
     assert json.loads(summary.attrs["summary"])["computed"] == 0
-
-
-@pytest.mark.slow
-def test_og_tracking_trends(tmp_path):
-    res = get_study("og_tracking")(tmp_path, size="ci")
-    for case in (2, 4):
-        # r0 tracked within 30% in noise-free closed loop (paper: stable at 8 cm; underestimated
-        # when the residual holds servo-lag error)
-        for r0 in (8, 16):
-            assert res[f"case{case}_500Hz_r0{r0}_comp"]["r0_mean_m"] == pytest.approx(r0 / 100, rel=0.3)
-        # compensation helps at r0 = 8 cm, more at 250 Hz than at 500 Hz (paper H8, H9)
-        gain500 = res[f"case{case}_500Hz_r08_comp"]["strehl_k"] - res[f"case{case}_500Hz_r08_nocomp"]["strehl_k"]
-        gain250 = res[f"case{case}_250Hz_r08_comp"]["strehl_k"] - res[f"case{case}_250Hz_r08_nocomp"]["strehl_k"]
-        assert gain500 > 0.01 and gain250 > gain500

@@ -104,9 +104,14 @@ class OpticalGainCompensator:
         the run's ``og_true``.
     n_frames : int, optional
         Length of the run: ``og_true`` is computed from its last ``truth_frames`` frames.
+    track_from : int, optional
+        First frame fed to the tracker (default 0). The loop starts open (zero command), so its
+        first frames hold the whole turbulence, read at far lower optical gains; with a window
+        longer than the run (``ratios_noise``) they would stay in the estimate.
+        ``track_from = settle`` keeps them out.
     """
 
-    def __init__(self, system, lut=None, truth=None, n_frames: int | None = None) -> None:
+    def __init__(self, system, lut=None, truth=None, n_frames: int | None = None, track_from: int = 0) -> None:
         cfg = system.config
         og = cfg.optical_gain
         self.system = system
@@ -118,6 +123,7 @@ class OpticalGainCompensator:
         self.update_frames = max(1, int(round(og.update_period * fr)))
         self.truth_frames = int(og.truth_frames)
         self.n_frames = n_frames
+        self.track_from = int(track_from)
         n_band, n_mode = len(system.band_names), system.n_modes
         self.reference_band = n_band - 1 if og.reference_band is None else list(system.band_names).index(og.reference_band)
         if (og.tracking or self.source in ("tracker", "lut")) and self.lut is None:
@@ -157,7 +163,7 @@ class OpticalGainCompensator:
         self, t: int, system, c_band: np.ndarray, c_poly: np.ndarray, photons: np.ndarray | None,
         command: np.ndarray, residual: np.ndarray | None = None,
     ) -> None:
-        if self.tracker is not None:
+        if self.tracker is not None and t >= self.track_from:
             self.tracker.update(c_band, c_poly, photons if self._noisy else None)
         if self._noisy and photons is not None:
             self._photons += photons

@@ -171,14 +171,20 @@ def _loop_task(system, config, payload: dict) -> tuple[dict, Any]:
     """One closed loop on the group's system; variables and the telemetry.
 
     The OG compensator is the one :func:`~polypwfs.simulation.loop.run` attaches from the
-    configuration (``optical_gain.tracking`` / ``compensation``, set by ``hooks:``); its look-up
-    table is cached with the built systems.
+    configuration (``optical_gain.tracking`` / ``compensation``, set by ``hooks:``), or the
+    :class:`~polypwfs.optical_gain.compensation.OpticalGainCompensator` a ``hooks.step`` factory
+    returns (its look-up table is on ``system.lut`` before the factory is called); the table is
+    cached with the built systems.
     """
     from ..simulation.loop import run
 
     system.reset(**_resets(config, system.config))
+    lut_cache = Path(payload["cache"]) / "luts"
+    og = config.optical_gain
+    if payload["step"] and (og.tracking or (og.compensation and og.source in ("tracker", "lut"))):
+        system.optical_gain_lut(lut_cache)  # kept on the system: a step factory may build its own compensator
     user = _import(payload["step"])(system, payload["coords"]) if payload["step"] else None
-    result = run(system, step_hook=user, lut_cache=Path(payload["cache"]) / "luts")
+    result = run(system, step_hook=user, lut_cache=lut_cache)
     s = result.summary
     if not np.isfinite(s["residual_rms_nm"]):
         raise FloatingPointError("loop diverged: the residual rms is not finite")
