@@ -47,6 +47,17 @@ def test_noisy_runs_share_the_loop_and_the_truth(study):
     assert (study[0] / "figure.png").stat().st_size > 10_000
 
 
+@pytest.mark.slow
+def test_settling_frames_stay_out_of_the_tracker(study):
+    # the ci run settles for 0.1 s (50 frames) and updates every 0.05 s: the updates up to 0.1 s
+    # have no tracked frame (a tracker fed from frame 0 would have ratios at 0.05 s already)
+    res = study[2]
+    tracked = res["og_ratio_tracked"].isel(zip=1, repeat=0)
+    t = res["og_time"].values
+    assert np.isnan(tracked.values[t <= 0.1 + 1e-9]).all()
+    assert np.isfinite(tracked.values[np.argmax(t > 0.1 + 1e-9)]).any()
+
+
 def test_long_window_holds_every_frame_from_the_start():
     # the study reads cumulative estimates from a tracker whose window is the whole run: with
     # n_blocks = 8 blocks of W // 8 frames, no frame is dropped until more than 8 (W // 8) arrive

@@ -165,6 +165,7 @@ def plot(results: xr.Dataset):
     fig, axes = plt.subplots(2, n_band - 1, figsize=(4.2 * (n_band - 1), 6.5), sharex=True, squeeze=False)
     style = {"lsq_noise_free": ("C2", "LSQ, no noise"), "lsq_noisy": ("C3", "LSQ, photon noise"),
              "tls_noisy": ("C0", "TLS, photon noise")}
+    span: dict[int, tuple[float, float]] = {}  # truth range per band
     for z, name in enumerate(METHODS):
         c = results.isel(zip=z, repeat=0)
         if int(c["status"]) != 0:
@@ -188,6 +189,11 @@ def plot(results: xr.Dataset):
                     ax.set_xlabel("KL mode")
                 if b == 0:
                     ax.set_ylabel("optical-gain ratio")
+                span[b] = (min(span.get(b, (np.inf,))[0], np.nanmin(truth[b])), max(span.get(b, (0, -np.inf))[1], np.nanmax(truth[b])))
+    for ax, b in ((ax, b) for row in axes for b, ax in enumerate(row)):
+        # short data can throw TLS far off (a slope from few frames): keep the truth readable
+        if b in span:
+            ax.set_ylim(max(ax.get_ylim()[0], span[b][0] - 0.6), min(ax.get_ylim()[1], span[b][1] + 0.6))
     axes[0, 0].legend(fontsize=7)
     fig.tight_layout()
     return fig
