@@ -36,8 +36,8 @@ def test_noise_free_residual_is_fitting_plus_servo_lag(bands):
     system = build(small(**{"pyramid.bands": bands}))
     result = run(system)
     budget = expected_residual(system)
-    # the claim (CHANGELOG, docs/simulation.md): within 2%; measured +0.3% (H), +1.7% (Z: more
-    # aliasing at the shortest wavelength), +0.1% (Z+Y+J+H) against 72.3 nm
+    # the claim (CHANGELOG, docs/simulation.md): within 2%; measured +0.3% (H, 72.50 nm), +1.7%
+    # (Z, 73.55 nm: more aliasing at the shortest wavelength), +0.2% (Z+Y+J+H, 72.43 nm) against 72.31 nm
     assert result.summary["residual_rms_nm"] == pytest.approx(budget["total_nm"], rel=0.02)
     assert result.summary["strehl_k"] == pytest.approx(budget["strehl"], abs=0.01)
     # the PSF Strehl and the Marechal mean agree at this Strehl
