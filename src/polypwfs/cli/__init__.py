@@ -148,9 +148,9 @@ app = typer.Typer(
 
 
 def _register_all() -> None:
-    from . import mkid, og, run, spectral, sweep
+    from . import mkid, og, reproduce, run, spectral, sweep
 
-    for module in (run, spectral, mkid, og, sweep):
+    for module in (run, spectral, mkid, og, sweep, reproduce):
         module.register(app)
 
 
