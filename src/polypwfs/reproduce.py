@@ -499,7 +499,7 @@ _CSS = """
 :root{--fg:#1f2328;--muted:#59636e;--line:#d1d9e0;--soft:#f6f8fa}
 *{box-sizing:border-box}
 body{font:15px/1.5 -apple-system,"Segoe UI",Helvetica,Arial,sans-serif;color:var(--fg);margin:0;background:#fff}
-main{max-width:1240px;margin:0 auto;padding:28px 32px 60px}
+main{max-width:1320px;margin:0 auto;padding:28px 32px 60px}
 h1{font-size:26px;margin:0 0 4px}
 h2{font-size:20px;margin:40px 0 12px;padding-bottom:6px;border-bottom:1px solid var(--line)}
 p.meta{color:var(--muted);margin:0 0 18px;font-size:13.5px}
@@ -526,9 +526,18 @@ border-bottom:1px solid var(--line)}
 .label{font-size:11.5px;text-transform:uppercase;letter-spacing:.6px;color:var(--muted);margin:14px 0 4px;font-weight:600}
 .label:first-child{margin-top:0}
 blockquote{margin:0;padding:6px 12px;border-left:3px solid #8c959f;color:#32383f;background:#fbfbfc}
-.thresholds{font-size:13px;color:#32383f;background:#fff8e6;border:1px solid #f0dca8;border-radius:6px;padding:6px 10px}
+.verdict{display:flex;gap:12px;align-items:flex-start;background:#fff8e6;border:1px solid #f0dca8;border-radius:6px;
+padding:8px 10px}
+.verdict .badge{margin-top:1px}
+.thresholds{font-size:13px;color:#32383f}
+table.numbers{width:auto;min-width:340px;max-width:100%}
+table.numbers th:last-child{text-align:right}
+table.numbers td:first-child{font-family:ui-monospace,SFMono-Regular,Menlo,Consolas,monospace;font-size:12.5px}
+td.links a{white-space:nowrap}
+.err{display:block;font-size:12px;color:#8a1c1c;margin-top:2px;max-width:260px}
 ul.notes{margin:0;padding-left:18px;font-size:13px;color:#32383f}
-.links a{margin-right:14px;font-size:13.5px}
+.links a{margin-right:12px;font-size:13.5px}
+td.links{font-size:13px}td.links a{margin-right:9px}
 figure{margin:0}
 figure img{width:100%;height:auto;border:1px solid var(--line);border-radius:6px;background:#fff}
 figcaption{font-size:12.5px;color:var(--muted);margin-top:4px}
@@ -590,7 +599,7 @@ def _links(out: Path, rec: dict | None) -> str:
     if rec.get("error_file"):
         items.append((rec["error_file"], "error.txt"))
     if (out / name).is_dir():
-        items.append((f"{name}/", f"{name}/"))
+        items.append((f"{name}/", "folder"))
     return " ".join(f'<a href="{_href(h)}">{_e(t)}</a>' for h, t in items)
 
 
@@ -599,12 +608,13 @@ def _claim_section(cid: str, v: dict, doc: dict, out: Path) -> str:
     figures = [(s, studies[s]["figure"]) for s in v["studies"] if studies.get(s, {}).get("figure")]
     left = ['<div class="label">The paper</div>']
     left.append(f"<blockquote>{_e(v['paper'] or v['title'])}</blockquote>")
-    left.append('<div class="label">Verdict rule</div>')
-    left.append(f'<div class="thresholds">{_e(v["thresholds"]) if v["thresholds"] else "<i>no rule registered yet</i>"}</div>')
+    left.append('<div class="label">Verdict, computed from our numbers, and its rule</div>')
+    rule = _e(v["thresholds"]) if v["thresholds"] else "<i>no rule registered yet</i>"
+    left.append(f'<div class="verdict">{_badge(v["status"])}<div class="thresholds">{rule}</div></div>')
     left.append('<div class="label">Our numbers</div>')
     if v["numbers"]:
         rows = "".join(f'<tr><td>{_e(k)}</td><td class="num">{_e(_fmt(x))}</td></tr>' for k, x in v["numbers"].items())
-        left.append(f"<table><tr><th>quantity</th><th>value</th></tr>{rows}</table>")
+        left.append(f"<table class='numbers'><tr><th>quantity</th><th>value</th></tr>{rows}</table>")
     else:
         left.append('<div class="empty">none</div>')
     if v["notes"]:
@@ -652,12 +662,12 @@ def render_html(doc: dict, out: str | Path) -> str:
                  "<th>resumed</th><th>failed</th><th>wall, last call</th><th>Σ case time</th><th>data</th></tr>")
     for i, (name, rec) in enumerate(studies.items(), 1):
         state = rec["state"]
-        err = f"<br><span class='empty'>{_e(rec['error'])}</span>" if rec.get("error") else ""
+        err = f"<span class='err'>{_e(rec['error'])}</span>" if rec.get("error") else ""
         cells = "".join(f"<td class='num'>{_e(_fmt(rec.get(k)))}</td>" for k in ("cases", "computed", "resumed", "failed_cases"))
         parts.append(f"<tr><td class='num'>{i}</td><td><b>{_e(name)}</b></td>"
                      f"<td><span class='state-{_e(state.replace(' ', '-'))}'>{_e(state)}</span>{err}</td>{cells}"
                      f"<td class='num'>{_e(_duration(rec.get('wall_s')))}</td><td class='num'>{_e(_duration(rec.get('case_s_total')))}</td>"
-                     f"<td>{_links(out, rec)}</td></tr>")
+                     f"<td class='links'>{_links(out, rec)}</td></tr>")
     parts.append("</table><h2>Claims</h2>")
     parts.extend(_claim_section(cid, v, doc, out) for cid, v in claims.items())
     parts.append("<footer>Verdicts are computed by code (<code>polypwfs.studies.claims</code>) from each study's "

@@ -54,6 +54,14 @@ class FakeFunction:
         return {"value": 2.0, "size": size}
 
 
+def _plot(results: xr.Dataset):
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(2, 2))
+    ax.plot(results["task_x"].values, results["y"].isel(repeat=0).values)
+    return fig
+
+
 def _judge_h1(h):  # 1 + 4 + 9 = 14: reproduced when the headline says so
     return Verdict("reproduced" if h["fake_sweep"]["sum_y"] == 14.0 else "not reproduced",
                    numbers={"sum_y": h["fake_sweep"]["sum_y"]})
@@ -75,7 +83,7 @@ def client():
 @pytest.fixture
 def fake(monkeypatch):
     fn = FakeFunction()
-    registry = {"fake_sweep": FakeSweep("fake_sweep", _analyse), "fake_fn": fn}
+    registry = {"fake_sweep": FakeSweep("fake_sweep", _analyse, _plot), "fake_fn": fn}
     monkeypatch.setattr(rep, "ORDER", ("fake_fn", "fake_sweep", "fake_missing"))
     monkeypatch.setattr(rep, "CLAIM_TITLES", {"H1": ("sum of squares", ("fake_sweep",)), "H2": ("two", ("fake_fn",)),
                                                "H3": ("missing", ("fake_missing",))})
@@ -159,6 +167,8 @@ def test_report_shows_each_claim_with_its_computed_status(tmp_path, fake, client
     assert re.search(r"<td>sum_y</td><td class=\"num\">14</td>", h1)
     assert 'href="fake_sweep/results.nc"' in h1 and 'href="fake_sweep/headline.json"' in h1
     assert 'href="fake_sweep/cases/"' in h1
+    assert '<img src="fake_sweep/figure.png"' in h1 and (tmp_path / "fake_sweep" / "figure.png").exists()
+    assert "<img" not in _section(page, "H2")  # the function study drew no figure
     assert "half of it" in _section(page, "H2")
     assert "<script" not in page and not re.search(r'(src|href)="https?://', page)  # self-contained
 
@@ -250,3 +260,17 @@ def test_cli_exit_code_follows_failures(tmp_path, cli, fake, client, monkeypatch
     assert json.loads(r.stdout)["H2"] == "partly"
     r = cli.invoke(app, ["reproduce", "--out", str(tmp_path), "--size", "full"])
     assert r.exit_code == 2 and r.stderr.strip().startswith("error: --size:")
+
+
+def test_order_runs_every_claimed_study_and_sources_first():
+    """The real ORDER: every study a claim names runs, and a SOURCE study after its source."""
+    from polypwfs.studies import get_study, list_studies
+
+    for cid, (_, names) in rep.CLAIM_TITLES.items():
+        assert set(names) <= set(rep.ORDER), cid
+    assert sorted(rep.CLAIM_TITLES, key=lambda c: int(c[1:])) == [f"H{i}" for i in range(1, 15)]
+    assert rep.ORDER.index("limiting_magnitude") < rep.ORDER.index("residual_psd")
+    for name in set(rep.ORDER) & set(list_studies()):
+        source = getattr(get_study(name), "source", None)
+        if source:
+            assert rep.ORDER.index(source) < rep.ORDER.index(name), name
