@@ -481,6 +481,7 @@ def reproduce(
             emit(dict(base, state=records[name]["state"], error=records[name]["error"],
                       wall_s=records[name].get("run_s")))
 
+    records = {name: records[name] for name in ORDER}  # the report lists them in run order
     doc = {
         "size": size, "version": __version__, "commit": _git_commit(), "created": _now(),
         "wall_s": round(time.perf_counter() - t_start, 3),
@@ -534,7 +535,7 @@ table.numbers{width:auto;min-width:340px;max-width:100%}
 table.numbers th:last-child{text-align:right}
 table.numbers td:first-child{font-family:ui-monospace,SFMono-Regular,Menlo,Consolas,monospace;font-size:12.5px}
 td.links a{white-space:nowrap}
-.err{display:block;font-size:12px;color:#8a1c1c;margin-top:2px;max-width:260px}
+.err{display:block;font-size:12px;color:#8a1c1c;margin-top:2px;max-width:260px}.err.quiet{color:var(--muted)}
 ul.notes{margin:0;padding-left:18px;font-size:13px;color:#32383f}
 .links a{margin-right:12px;font-size:13.5px}
 td.links{font-size:13px}td.links a{margin-right:9px}
@@ -662,7 +663,8 @@ def render_html(doc: dict, out: str | Path) -> str:
                  "<th>resumed</th><th>failed</th><th>wall, last call</th><th>Σ case time</th><th>data</th></tr>")
     for i, (name, rec) in enumerate(studies.items(), 1):
         state = rec["state"]
-        err = f"<span class='err'>{_e(rec['error'])}</span>" if rec.get("error") else ""
+        err = (f"<span class='err{'' if state == 'failed' else ' quiet'}'>{_e(rec['error'])}</span>"
+               if rec.get("error") else "")
         cells = "".join(f"<td class='num'>{_e(_fmt(rec.get(k)))}</td>" for k in ("cases", "computed", "resumed", "failed_cases"))
         parts.append(f"<tr><td class='num'>{i}</td><td><b>{_e(name)}</b></td>"
                      f"<td><span class='state-{_e(state.replace(' ', '-'))}'>{_e(state)}</span>{err}</td>{cells}"

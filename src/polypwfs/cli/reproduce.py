@@ -91,7 +91,7 @@ def register(app: typer.Typer) -> None:
             text = str(exc)
             fail(f"--{text}" if text.startswith("size:") else text)
         for cid, v in doc["claims"].items():
-            console.print(f"{cid:>4}  {v['status']:<15} {v['title']}", highlight=False)
+            console.print(f"{cid:>4}  {v['status']:<15} {v['title']}", highlight=False, soft_wrap=True)
         console.print(f"report: {Path(out) / 'index.html'}", highlight=False)
         sys.stdout.write(json.dumps({cid: v["status"] for cid, v in doc["claims"].items()}, indent=1) + "\n")
         sys.stdout.flush()
