@@ -143,11 +143,16 @@ def _sweep_dir(out: Path, study) -> Path:
     return out / (study.source or study.name)
 
 
+_CHECKOUT_S = 2.0
+"""Slack of the "headline newer than results.nc" test: a fresh clone writes both files within
+the same checkout, in either order."""
+
+
 def study_finished(out: Path, name: str, study, size: str) -> bool:
     """Whether ``OUT/NAME`` holds a finished study that need not run again.
 
     A sweep study is finished when its ``headline.json`` is at least as new as the sweep's
-    ``results.nc``, the last ``summary.json`` counts no failure, and every case of the spec
+    ``results.nc`` (within :data:`_CHECKOUT_S`), the last ``summary.json`` counts no failure, and every case of the spec
     (at ``size``) has its file in ``cases/``; a function study when its ``headline.json`` exists.
     """
     from .studies import Study
@@ -163,7 +168,7 @@ def study_finished(out: Path, name: str, study, size: str) -> bool:
     results, summary = sweep / "results.nc", _read_json(sweep / "summary.json")
     if not results.exists() or not isinstance(summary, dict) or summary.get("failed", 1) != 0:
         return False
-    if headline.stat().st_mtime < results.stat().st_mtime:
+    if headline.stat().st_mtime + _CHECKOUT_S < results.stat().st_mtime:  # the sweep changed after the analysis
         return False
     spec, root = load_spec(study.spec(size))
     return all((sweep / "cases" / f"{c.case_id}.nc").exists() for c in expand_cases(spec, root))

@@ -35,7 +35,11 @@ class FakeSweep(Study):
         return json.loads(json.dumps(SPEC))
 
 
+ANALYSED = []
+
+
 def _analyse(results: xr.Dataset) -> dict:
+    ANALYSED.append(1)
     return {"sum_y": float(results["y"].sum())}
 
 
@@ -125,6 +129,22 @@ def test_interrupted_sweep_resumes_only_its_missing_cases(tmp_path, fake, client
     doc = rep.reproduce(tmp_path, size="ci", client=client)
     assert len(fake_tasks.CALLS) == 1 and fake.calls == 1
     assert doc["studies"]["fake_sweep"]["state"] == "done" and doc["claims"]["H1"]["status"] == "reproduced"
+
+
+def test_a_sweep_changed_after_its_analysis_is_analysed_again_not_recomputed(tmp_path, fake, client):
+    import os
+
+    rep.reproduce(tmp_path, size="ci", client=client)
+    results = tmp_path / "fake_sweep" / "results.nc"
+    t = (tmp_path / "fake_sweep" / "headline.json").stat().st_mtime
+    os.utime(results, (t + 1, t + 1))  # within the slack of a fresh clone's checkout: finished
+    ANALYSED.clear()
+    rep.reproduce(tmp_path, size="ci", client=client)
+    assert ANALYSED == []
+    os.utime(results, (t + 10, t + 10))  # e.g. the source of a SOURCE study was extended
+    fake_tasks.CALLS.clear()
+    doc = rep.reproduce(tmp_path, size="ci", client=client)
+    assert ANALYSED == [1] and fake_tasks.CALLS == [] and doc["studies"]["fake_sweep"]["state"] == "done"
 
 
 def test_a_failing_study_is_recorded_the_others_go_on(tmp_path, fake, client):
