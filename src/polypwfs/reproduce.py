@@ -272,8 +272,7 @@ def _run_one(out: Path, name: str, study, size: str, shared: _SharedClient, cach
 
             sweep = _sweep_dir(out, study)
             # a sweep with nothing to compute needs no cluster: pass the client only when one is due
-            spec_cases = _missing_cases(sweep, study, size)
-            client = shared.get() if spec_cases else None
+            client = shared.get() if _missing_cases(sweep, study, size) else None
             _, results = study.run(folder, size=size, client=client, cache=cache, progress=forward,
                                    sweep_dir=sweep if study.source else None)
             summary = json.loads(results.attrs.get("summary", "{}"))
