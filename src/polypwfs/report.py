@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import html
 from pathlib import Path
-from typing import Mapping, Sequence
+from typing import Any, Mapping, Sequence
 
 import matplotlib.pyplot as plt
 
@@ -43,7 +43,7 @@ class Report:
     def __init__(self, title: str, meta: str = "") -> None:
         self.title = title
         self.meta = meta
-        self._items: list[tuple[str, object]] = []
+        self._items: list[tuple[str, Any]] = []  # payload per kind: str, (caption, rows), ...
 
     def add_heading(self, text: str) -> None:
         self._items.append(("heading", text))

@@ -24,7 +24,7 @@ import typer.core
 try:  # typer >= 0.22 vendors click as typer._click; older typer uses click itself
     from typer._click import exceptions as _usage
 except ImportError:  # pragma: no cover - depends on the installed typer
-    from click import exceptions as _usage
+    from click import exceptions as _usage  # type: ignore[no-redef]
 
 __all__ = ["app", "main", "fail", "flag_errors", "check_output_dir", "check_output_file"]
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Optional
+from typing import Any, Literal, Optional, cast
 
 import typer
 
@@ -125,9 +125,9 @@ def og_lut_command(
 
         try:
             if cache is not None:
-                lut = load_or_build_lut(cfg, grid, cache, correction=correction, progress=on_stage)
+                lut = load_or_build_lut(cfg, grid, cache, correction=cast(Literal["modes", "dm"], correction), progress=on_stage)
             else:
-                lut = build_lut(cfg, grid, correction=correction, progress=on_stage)
+                lut = build_lut(cfg, grid, correction=cast(Literal["modes", "dm"], correction), progress=on_stage)
         except ValueError as exc:  # a configuration the model cannot sample
             head, sep, rest = str(exc).partition(": ")
             fail(f"{_LUT_FLAGS[head]}: {rest}" if sep and head in _LUT_FLAGS else exc)
@@ -222,7 +222,7 @@ def track_command(
         _check_lut(table, lut)
         _check_lut_matches(lut, table, ds, bands, n_mode)
     tracker = OpticalGainTracker(
-        n_band, n_mode, method=method,
+        n_band, n_mode, method=cast(Literal["lsq", "tls"], method),  # checked above
         window=n_window, n_blocks=8 if n_window is None or n_window >= 16 else 2,
         noise_variance=noise,
     )
@@ -230,7 +230,7 @@ def track_command(
     for t in range(n_time):
         tracker.update(c[t], None if c_poly is None else c_poly[t], None if photons is None else photons[t])
     ratios = tracker.ratios()
-    out = {
+    out: dict[str, Any] = {
         "telemetry": str(telemetry),
         "method": method,
         "bands": bands,

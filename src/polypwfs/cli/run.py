@@ -6,7 +6,7 @@ from contextlib import nullcontext
 
 from pathlib import Path
 import typer
-from rich.progress import Progress
+from rich.progress import Progress, TaskID
 
 from ..config import ConfigError, SystemConfig, load_config, load_preset
 from . import check_output_dir, fail
@@ -19,7 +19,7 @@ def run_with_progress(config, *, label: str = "", progress: Progress | None = No
 
     own = progress is None
     progress = progress or make_progress()
-    tasks: dict[str, int] = {}
+    tasks: dict[str, TaskID] = {}
 
     def on_build(stage: str, done: int, total: int) -> None:
         key = f"{label}{stage}"

@@ -14,7 +14,7 @@ from typing import Callable
 
 import typer
 from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskID, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from . import check_output_dir
 from .run import fail
@@ -41,7 +41,7 @@ class sweep_progress:
         self.name = name
         self.tty = console.is_terminal
         self.progress: Progress | None = None
-        self.task = None
+        self.task: TaskID | None = None
         self.t0 = time.perf_counter()
         self.dashboard_shown = False
 
@@ -70,7 +70,7 @@ class sweep_progress:
             elif self.progress is None and not self.dashboard_shown:
                 console.print(f"{self.name}: {event['total']} cases, {event['done']} already done", highlight=False)
         elif kind == "case":
-            if self.progress is not None:
+            if self.progress is not None and self.task is not None:  # the bar exists from "start" on
                 self.progress.update(self.task, completed=event["done"], failed=event["failed"])
                 if event["error"]:
                     self.progress.console.print(f"[red]failed[/red] {event['label']}: {event['error']}", highlight=False)

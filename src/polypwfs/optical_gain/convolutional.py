@@ -267,7 +267,7 @@ class FittingErrorPSF:
         self._otf_tel_sum = float(self._otf_tel.sum())
 
     @staticmethod
-    def _scale(r0: np.ndarray, wavelength: np.ndarray) -> np.ndarray:
+    def _scale(r0: float | np.ndarray, wavelength: float | np.ndarray) -> np.ndarray:
         """Factor from (r0 = 1 m, 500 nm) to (r0, wavelength): ``r0^(-5/3) (500 nm / lambda)^2``."""
         return np.asarray(r0, dtype=float) ** (-5.0 / 3.0) * (REFERENCE_WAVELENGTH / np.asarray(wavelength, dtype=float)) ** 2
 

@@ -73,6 +73,8 @@ MODEL_VERSION = "2"
 """Version of the model behind the tables; part of the cache key (bump it when the physics changes)."""
 
 Correction = Literal["modes", "dm"]
+R0Grid = Sequence[float] | np.ndarray
+"""A grid of Fried parameters [m, at 500 nm], shape (n_r0,): a sequence or an array."""
 Progress = Callable[[str, int, int], None]
 
 
@@ -168,7 +170,7 @@ def config_key(config: SystemConfig) -> str:
     return hashlib.sha1(payload.encode()).hexdigest()[:16]
 
 
-def lut_key(config: SystemConfig, r0: Sequence[float], correction: Correction = "modes") -> str:
+def lut_key(config: SystemConfig, r0: R0Grid, correction: Correction = "modes") -> str:
     """Cache key of a table: :func:`config_key`, the r0 grid [m] and the model settings."""
     payload = json.dumps(
         {
@@ -217,7 +219,7 @@ class FittingErrorGains:
     def __init__(
         self,
         config: SystemConfig,
-        wavelengths: Sequence[float] | None = None,
+        wavelengths: Sequence[float] | np.ndarray | None = None,
         *,
         basis: ModalBasis | None = None,
         correction: Correction = "modes",
@@ -263,7 +265,7 @@ class FittingErrorGains:
         """Power-weighted mean spatial frequency of each mode [cycles/pupil], shape (n_mode,)."""
         return self.model.mode_frequencies(self.spectra)
 
-    def gains(self, r0: Sequence[float] | float, *, batch: int = 32) -> np.ndarray:
+    def gains(self, r0: R0Grid | float, *, batch: int = 32) -> np.ndarray:
         """Optical gains for Fried parameters ``r0`` [m, at 500 nm].
 
         Parameters
@@ -289,7 +291,7 @@ class FittingErrorGains:
 # --------------------------------------------------------------------------- the table
 def build_lut(
     config: SystemConfig,
-    r0: Sequence[float],
+    r0: R0Grid,
     *,
     basis: ModalBasis | None = None,
     correction: Correction = "modes",
@@ -367,7 +369,7 @@ def load_lut(path: str | Path) -> xr.Dataset:
 
 def load_or_build_lut(
     config: SystemConfig,
-    r0: Sequence[float],
+    r0: R0Grid,
     cache_dir: str | Path,
     *,
     basis: ModalBasis | None = None,
@@ -435,7 +437,7 @@ def lut_to_fits(ds: xr.Dataset, path: str | Path) -> None:
 # --------------------------------------------------------------------------- band edges
 def band_edge_rms(
     config: SystemConfig,
-    r0: Sequence[float] = (0.08, 0.16),
+    r0: R0Grid = (0.08, 0.16),
     bands: Sequence[str] = ("Z", "Y", "J", "H"),
     *,
     basis: ModalBasis | None = None,
@@ -468,7 +470,7 @@ def band_edge_rms(
     wavelengths = triples.ravel()
     order = np.argsort(wavelengths)
     model = FittingErrorGains(config, wavelengths[order], basis=basis, correction=correction)
-    g = np.empty((r0.size, wavelengths.size, model.n_modes))
+    g: np.ndarray = np.empty((r0.size, wavelengths.size, model.n_modes))
     g[:, order] = model.gains(r0)
     g = g.reshape(r0.size, len(objs), 3, model.n_modes)
     centre = g[:, :, 1:2]

@@ -26,6 +26,7 @@ from __future__ import annotations
 import csv
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import Sequence
 from importlib import resources
 
 import numpy as np
@@ -139,7 +140,7 @@ def prism_deviation(
 
 
 def prism_stack_deviation(
-    glasses: "tuple[str | Glass, ...] | list[str | Glass]",
+    glasses: "Sequence[str | Glass]",
     apex_angles: "tuple[float, ...] | list[float] | np.ndarray",
     wavelength: float | np.ndarray,
     *,

@@ -243,14 +243,14 @@ def resolve_bands(names: Iterable[str], colour_case: int | None = None) -> tuple
         names = list(names)
         if not names:
             raise ValueError("pyramid.bands: at least one band is required")
-        bands = []
+        found: list[Band] = []
         for name in names:
             parts = [p for p in name.split("+") if p]
             if len(parts) > 1:
-                bands.append(merge_bands([get_band(p) for p in parts], name))
+                found.append(merge_bands([get_band(p) for p in parts], name))
             else:
-                bands.append(get_band(name))
-        bands = tuple(bands)
+                found.append(get_band(name))
+        bands = tuple(found)
     _check_sorted(bands)
     return tuple(bands)
 

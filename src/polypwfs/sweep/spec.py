@@ -76,7 +76,7 @@ class SweepSpec(BaseModel):
     seed: int | None = Field(None, ge=0)
     same_turbulence: list[str] = Field(default_factory=list)
     hooks: HooksSpec = HooksSpec()
-    save: list[Literal["summary", "psd", "psf", "telemetry", "og"]] = Field(default_factory=lambda: ["summary"])
+    save: list[Literal["summary", "psd", "psf", "telemetry", "og"]] = Field(default_factory=lambda: ["summary"])  # type: ignore[arg-type]  # mypy infers list[str] for the lambda
     task: str = "loop"
     threads_per_case: int = Field(1, ge=1, le=64)
     fft_backend: str | None = None

@@ -71,7 +71,7 @@ def modulation_point_count(radius: float) -> int:
     return int(4 * np.ceil(2 * np.pi * radius / 4 - 1e-9))
 
 
-def pyramid_phase(u: np.ndarray, c: float) -> np.ndarray:
+def pyramid_phase(u: np.ndarray, c: float | np.ndarray) -> np.ndarray:
     """One-dimensional factor of the pyramid phase, ``2 pi c |u|`` [rad].
 
     The 4-sided pyramid mask is separable, ``m(u_x, u_y) = exp(i 2 pi c |u_x|) exp(i 2 pi c |u_y|)``;
@@ -817,12 +817,12 @@ class _PointTransforms:
     """
 
     def __init__(self, k: int, n_res: int, n_fft: int, m: int, dtype: type, backend: str) -> None:
-        self.rows_in = np.zeros((1, n_res, n_fft), dtype)
-        self.cols_in = np.zeros((k, n_fft, m), dtype)
-        scratch = np.zeros(n_fft * max(n_res, k * m), dtype)
+        self.rows_in: np.ndarray = np.zeros((1, n_res, n_fft), dtype)
+        self.cols_in: np.ndarray = np.zeros((k, n_fft, m), dtype)
+        scratch: np.ndarray = np.zeros(n_fft * max(n_res, k * m), dtype)
         self.rows_out = scratch[: n_res * n_fft].reshape(1, n_res, n_fft)
         self.cols_out_t = scratch[: k * n_fft * m].reshape(k, m, n_fft)
-        self.focal = np.zeros((k, m, m), dtype)
+        self.focal: np.ndarray = np.zeros((k, m, m), dtype)
         self.rows = planned_fft(self.rows_in, self.rows_out, (2,), forward=True, backend=backend)
         self.cols = planned_fft(self.cols_in, self.cols_out_t.transpose(0, 2, 1), (1,), forward=True, backend=backend)
         self.inverse = planned_fft(self.focal, self.focal, (1, 2), forward=False, backend=backend)
