@@ -76,7 +76,7 @@ def von_karman_covariance(r: np.ndarray, r0: float, L0: float) -> np.ndarray:
 
 
 def von_karman_structure_function(r: np.ndarray, r0: float, L0: float) -> np.ndarray:
-    """Phase structure function D(r) = 2 [B(0) - B(r)] [rad^2 at 500 nm].
+    """Phase structure function D(r) = 2 (B(0) - B(r)), in rad^2 at 500 nm.
 
     For 2 pi r / L0 < 2 the difference is summed as a series (the Bessel-I expansion of
     x^(5/6) K_(5/6)(x)) so that it stays accurate for L0 >> r, where B(0) - B(r) would cancel.

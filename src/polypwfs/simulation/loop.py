@@ -509,6 +509,8 @@ def run(
     lut_cache : path, optional
         Cache folder of the look-up table when it has to be built.
 
+    Notes
+    -----
     With ``optical_gain.tracking`` or ``optical_gain.compensation`` in the configuration, an
     OG compensator is attached (source ``optical_gain.source``) and its updates, ``og_true``
     and ``ratio_true`` are written to the telemetry.

@@ -395,6 +395,8 @@ def run_sweep(
         ``{"event": "case", "label", "status", "error", "done", "failed", "total"}``,
         ``{"event": "warning", "message"}``.
 
+    Notes
+    -----
     The in-memory Dataset's ``attrs["summary"]`` (JSON) holds this invocation's counts: cases
     computed, resumed, failed, calibrations, wall time; ``summary.json`` holds the same.
     """

@@ -17,7 +17,7 @@ The model (equations in ``docs/mkid.md``):
   ``R(lambda) = R0 (lambda0 / lambda)^alpha`` (``alpha = 1``: constant FWHM in energy, the
   Mazin-lab convention; ``alpha = 1/2``: Fano-limited);
 * band response ``M[b, j] = QE(lambda_j) P(E_measured in band b | E_j)``; what falls outside
-  every band is counted separately (:attr:`MKIDArray.out_of_band_probability`);
+  every band is counted separately (``MKIDArray.out_of_band_probability``);
 * dark counts (and hot pixels) with a measured energy uniform over the band range, dead pixels;
 * non-paralysable dead time ``tau``: recorded rate ``m = n / (1 + n tau)``;
 * pile-up: photons within ``tau_p`` of a trigger merge into one event of summed energy
