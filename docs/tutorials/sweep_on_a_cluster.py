@@ -82,41 +82,38 @@ local
 # ```
 #
 # Here both run on this machine (on the loopback address), as subprocesses; the scheduler
-# writes its address to a file.
-# The sweep then only needs the address (`polypwfs sweep spec.yaml --scheduler tcp://...`). The
-# built systems are cached in a folder: on a real cluster it must be on a file system every
-# worker sees (`--cache /shared/polypwfs-cache`). We reuse the local sweep's, so nothing is
-# calibrated again.
+# writes its address to a file. A sweep then only needs that address. The built systems are
+# cached in a folder: on a real cluster it must be on a file system every worker sees
+# (`--cache /shared/polypwfs-cache`). We reuse the local sweep's, so nothing is calibrated
+# again.
 
 # %%
 dask_cli = [sys.executable, "-m", "dask"]  # the `dask` command of this environment
 scheduler = subprocess.Popen([*dask_cli, "scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
                               "--scheduler-file", "scheduler.json"],
                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-while not Path("scheduler.json").exists():
-    time.sleep(0.2)
-address = json.loads(Path("scheduler.json").read_text())["address"]
+deadline = time.monotonic() + 120
+while True:  # the file appears, and is complete, once the scheduler listens
+    try:
+        address = json.loads(Path("scheduler.json").read_text())["address"]
+        break
+    except (FileNotFoundError, json.JSONDecodeError, KeyError):
+        if time.monotonic() > deadline or scheduler.poll() is not None:
+            raise RuntimeError("dask scheduler did not start") from None
+        time.sleep(0.2)
 worker = subprocess.Popen([*dask_cli, "worker", address, "--host", "127.0.0.1", "--nworkers", "2", "--nthreads", "1",
                            "--no-dashboard"],
                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 print("scheduler at", address)
 
-# %%
-remote = run_sweep(spec, "sweep-remote", scheduler=address, cache="sweep-local/cache")
-print(json.loads(remote.attrs["summary"]))
-same = bool((remote["strehl_k"] == local["strehl_k"]).all())
-print("bit-identical to the LocalCluster run:", same)
-
 # %% [markdown]
-# Every case has its own seed, fixed by the spec, and the pyramid's FFT library and thread count
-# are fixed too, so the results do not depend on where or in which order the cases ran.
+# ## Interrupted, then resumed, on that scheduler
 #
-# ## Interrupted, then resumed
-#
-# Start the same sweep from the command line (`polypwfs sweep`, here as `python -m polypwfs` so
-# that it is the one of this notebook's environment) into a new folder, and kill it (SIGKILL: no chance
-# to clean up) once its first case is on disk. Each case file is written atomically, so what
-# is there is complete.
+# Start the same sweep from the command line on the running scheduler (`polypwfs sweep
+# spec.yaml --scheduler tcp://...`, here as `python -m polypwfs` so that it is the one of this
+# notebook's environment) into a new folder, and kill it (SIGKILL: no chance to clean up) once
+# its first case is on disk. Each case file is written atomically, so what is there is
+# complete.
 
 # %%
 cmd = [sys.executable, "-m", "polypwfs", "sweep", "spec.yaml", "--out", "sweep-killed", "--scheduler", address,
@@ -130,14 +127,16 @@ driver.wait()
 print("cases on disk after the kill:", sorted(p.name for p in cases.glob("*.nc")))
 
 # %% [markdown]
-# Running it again computes only the missing cases (`resumed` counts the others), and the
-# results equal those of the uninterrupted sweep.
+# Running it again, from Python with the scheduler's address, computes only the missing cases
+# (`resumed` counts the others). Every case has its own seed, fixed by the spec, and the
+# pyramid's FFT library and thread count are fixed too, so the results do not depend on where,
+# in which order or in how many goes the cases ran: they equal the LocalCluster's bit for bit.
 
 # %%
 resumed = run_sweep("spec.yaml", "sweep-killed", scheduler=address, cache="sweep-local/cache")
 summary = json.loads(resumed.attrs["summary"])
-print({k: summary[k] for k in ("cases", "resumed", "computed", "failed")})
-print("equal to the uninterrupted sweep:", bool((resumed["strehl_k"] == local["strehl_k"]).all()))
+print({k: summary[k] for k in ("cases", "resumed", "computed", "failed", "calibrations")})
+print("bit-identical to the LocalCluster sweep:", bool((resumed["strehl_k"] == local["strehl_k"]).all()))
 
 worker.terminate()
 scheduler.terminate()
@@ -148,11 +147,13 @@ scheduler.wait()
 # ## Plotting from results.nc
 #
 # `results.nc` holds one variable per output, with one dimension per axis of the spec (the
-# dotted key with `_` for `.`), so xarray selects and plots by name.
+# dotted key with `_` for `.`) and one for the repeats (`repeats: N` in the spec draws N
+# turbulence realisations per grid point; here one), so xarray selects and plots by name.
 
 # %%
-results = xr.open_dataset("sweep-local/results.nc")
+results = xr.open_dataset("sweep-local/results.nc").isel(repeat=0)
 print(results["strehl_k"])
+print(results["psd"].dims)
 
 # %%
 fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(11, 3.6))
