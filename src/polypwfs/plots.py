@@ -1,16 +1,17 @@
-"""Figures of loop results (matplotlib, Agg backend; every function returns the Figure)."""
+"""Figures of loop results (matplotlib; every function returns the Figure).
+
+The module leaves the backend alone, so the figures show inline in a notebook; the
+``polypwfs`` command, which only writes files, selects Agg (:func:`polypwfs.cli.main`).
+"""
 
 from __future__ import annotations
 
 from typing import Mapping, Sequence
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import xarray as xr  # noqa: E402
-from matplotlib.ticker import MaxNLocator, NullFormatter  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+import xarray as xr
+from matplotlib.ticker import MaxNLocator, NullFormatter
 
 __all__ = [
     "plot_strehl",

@@ -155,6 +155,12 @@ def _register_all() -> None:
 
 
 def main() -> None:
-    """Entry point of the ``polypwfs`` console script."""
+    """Entry point of the ``polypwfs`` console script.
+
+    The command writes figures to files and never shows them, so matplotlib gets the Agg
+    backend unless ``MPLBACKEND`` says otherwise (the library modules leave the choice to the
+    user: a notebook keeps its inline figures).
+    """
+    os.environ.setdefault("MPLBACKEND", "Agg")
     _register_all()
     app()
