@@ -99,14 +99,16 @@ ax0.set_title("the four pupil images (all wavelengths)")
 centres = 0.5 * (edges_nm[1:] + edges_nm[:-1])
 for k, spectrum in enumerate(spectra):
     ax1.step(centres, spectrum, where="mid", label=f"pixel {k + 1} of the brightest")
-ax1.hist(photons.wavelength_nm, edges_nm, histtype="step", color="k",
-         weights=np.full(len(photons), 3 / image.size), label="mean of 3 pixels")
+lit = (image > 0.2 * image.max()).ravel()  # the pixels of the four pupil images
+in_pupil = lit[photons.pixel]
+ax1.hist(photons.wavelength_nm[in_pupil], edges_nm, histtype="step", color="k",
+         weights=np.full(int(in_pupil.sum()), 1 / lit.sum()), label=f"mean of the {lit.sum()} pupil pixels")
 for band in bands:
     ax1.axvspan(band.start_m * 1e9, band.end_m * 1e9, alpha=0.12)
     ax1.text(band.centre_m * 1e9, ax1.get_ylim()[1] * 0.9, band.name, ha="center")
 ax1.set_xlabel("measured wavelength [nm]")
 ax1.set_ylabel("photons per bin")
-ax1.legend(fontsize=8)
+ax1.legend(fontsize=8, loc="center right")
 plt.tight_layout()
 plt.show()
 
