@@ -61,6 +61,7 @@ sim = run(system).telemetry
 c_band = sim["c_band"].values              # (n_frame, n_band, n_mode): per-band modal reconstructions [m rms OPD]
 c_poly = sim["c_poly"].values              # (n_frame, n_mode): the combination the loop applied [m]
 photons = sim["photons"].values            # (n_frame, n_band): detected counts per band and frame
+noise_variance = sim["noise_variance"].values  # (n_band, n_mode): photon-noise variance of c_band [m²]
 band_names = ["Z", "Y", "J", "H"]
 band_centres_m = sim["wavelength"].values  # (n_band,) [m]
 radial_order = sim["radial_order"].values  # (n_mode,): radial order of each KL mode
@@ -72,8 +73,9 @@ print(c_band.shape, c_band.dtype, photons.mean(0))
 # ## Into the telemetry layout
 #
 # The layout (`polypwfs.simulation.telemetry`) is an xarray Dataset with named dimensions. Only
-# `c_band (time, band, mode)` is required; `c_poly`, `photons` and `noise_variance` improve the
-# estimate when you have them. Units are SI (modal coefficients in metres of OPD rms, on modes of
+# `c_band (time, band, mode)` is required; `c_poly`, `photons` and `noise_variance` (the noise
+# variance of each band's reconstruction, from your noise model) improve the estimate when you
+# have them. Units are SI (modal coefficients in metres of OPD rms, on modes of
 # unit rms); bands sorted by increasing wavelength, the reference band (default) last. The
 # radial order of each mode decides how modes are averaged into one ratio per radial order.
 #
@@ -87,6 +89,7 @@ telemetry = xr.Dataset(
         "c_band": (("time", "band", "mode"), c_band, {"units": "m", "long_name": "per-band modal coefficients"}),
         "c_poly": (("time", "mode"), c_poly, {"units": "m", "long_name": "polychromatic modal coefficients"}),
         "photons": (("time", "band"), photons, {"units": "counts", "long_name": "detected photon counts per band"}),
+        "noise_variance": (("band", "mode"), noise_variance, {"units": "m2", "long_name": "noise variance of c_band"}),
     },
     coords={
         "time": ("time", np.arange(n_frame) / frame_rate_hz, {"units": "s"}),
@@ -115,11 +118,12 @@ except ValueError as error:
 # ## LSQ and TLS ratios
 #
 # `OpticalGainTracker` is a streaming estimator: feed it one frame at a time (as a real-time
-# computer would) and ask for the ratios whenever you like. LSQ regresses each band on the
-# reference band (the paper's estimator); its slope is biased low when the reference band is
-# noisy. TLS (Deming regression) accounts for the noise in both bands, which it needs to know:
-# here from the photon counts. With the noise variances of your reconstructions, give
-# `noise_variance=` (band, mode) instead.
+# computer would) and ask for the ratios whenever you like. LSQ, the paper's estimator, regresses
+# each band and the reference band on the polychromatic combination `c_poly`; with photon noise
+# it is biased, because `c_poly` carries each band's own noise. TLS (Deming regression of each
+# band on the reference band) accounts for the noise in both, which it needs to know: here the
+# `noise_variance` of the file; without it, the photon counts give an approximation
+# ([optical-gain tracking](../optical-gain-tracking.md)).
 
 # %%
 c = telemetry["c_band"].values.astype(float)
@@ -129,7 +133,7 @@ settle = int(0.1 * frame_rate_hz)  # skip the loop's convergence
 
 trackers = {}
 for method in ("lsq", "tls"):
-    tracker = OpticalGainTracker(n_band, n_mode, method=method, noise_variance=sim["noise_variance"].values)
+    tracker = OpticalGainTracker(n_band, n_mode, method=method, noise_variance=telemetry["noise_variance"].values)
     for t in range(settle, n_frame):
         tracker.update(c[t], cp[t], ph[t])
     trackers[method] = tracker
