@@ -6,6 +6,7 @@ repo_url: https://github.com/polypwfs/polypwfs
 edit_uri: ""
 docs_dir: docs
 site_dir: site
+use_directory_urls: true   # tools/mkdocs_hooks.py writes the notebooks' links for it
 strict: true
 validation:
   omitted_files: warn

@@ -7,7 +7,8 @@ from the code:
   help text, a table of its arguments and options, and the ``--help`` a terminal shows);
 * ``tutorials/*.ipynb``: the jupytext sources ``docs/tutorials/*.py`` converted to notebooks and
   executed (a cell that raises fails the build) in a fresh folder each, into ``build/tutorials``;
-  the mkdocs-jupyter plugin renders the executed notebooks;
+  the mkdocs-jupyter plugin renders the executed notebooks; their links, written as the
+  sources sit in ``docs/`` (``../mkid.md``), are pointed at the site's pages and checked;
 * ``reproduction.md``: the paper-reproduction page, linking ``docs/results/index.html`` (written
   by ``polypwfs reproduce --out docs/results``) and showing each study's figure, or saying how to
   produce them while they are absent;
@@ -23,6 +24,8 @@ import importlib
 import json
 import logging
 import os
+import posixpath
+import re
 import tempfile
 import time
 from pathlib import Path
@@ -157,6 +160,49 @@ def _execute(source: Path, target: Path, run: bool) -> float:
     return elapsed
 
 
+def _page_url(src_uri: str) -> str:
+    """The URL of a page (Markdown or notebook) with MkDocs' directory URLs: ``mkid.md`` ->
+    ``mkid/``, ``tutorials/index.md`` -> ``tutorials/``."""
+    stem = posixpath.splitext(src_uri)[0]
+    if posixpath.basename(stem) == "index":
+        return posixpath.dirname(stem) + "/" if posixpath.dirname(stem) else "./"
+    return stem + "/"
+
+
+LINK = re.compile(r"\]\(([^)#\s]+)(#[^)\s]*)?\)")
+
+
+def resolve_links(target: Path, src_uri: str, files: Files) -> None:
+    """Point the relative links of a notebook's Markdown cells at the site's pages.
+
+    The tutorials link pages as the sources sit in ``docs/`` (``../mkid.md``,
+    ``first_loop.ipynb``); MkDocs rewrites such links in Markdown pages only, so this does it for
+    the notebooks, and a link to a file that is not in the site fails the build as it would in
+    a page.
+    """
+    import nbformat
+
+    nb = nbformat.read(target, as_version=4)
+    base = posixpath.dirname(src_uri)
+    here = _page_url(src_uri)
+
+    def replace(match: re.Match) -> str:
+        link, anchor = match.group(1), match.group(2) or ""
+        if "://" in link or link.startswith("mailto:"):
+            return match.group(0)
+        uri = posixpath.normpath(posixpath.join(base, link))
+        if files.get_file_from_path(uri) is None:
+            raise PluginError(f"{src_uri}: link to {link!r}, which is not in the site")
+        url = _page_url(uri) if uri.endswith((".md", ".ipynb")) else uri
+        rel = posixpath.relpath(url, here) + ("/" if url.endswith("/") else "")
+        return f"]({rel}{anchor})"
+
+    for cell in nb.cells:
+        if cell.cell_type == "markdown":
+            cell.source = LINK.sub(replace, cell.source)
+    nbformat.write(nb, target)
+
+
 # ---------------------------------------------------------------------------------------------
 # the reproduction page
 # ---------------------------------------------------------------------------------------------
@@ -240,6 +286,8 @@ def on_files(files: Files, config: Any) -> Files:
         timings[source.stem] = _execute(source, target, run)
         log.info("tutorial %s: %.1f s", source.name, timings[source.stem])
         files.append(File(f"tutorials/{source.stem}.ipynb", str(EXECUTED), config["site_dir"], config["use_directory_urls"]))
+    for source in sorted(TUTORIALS.glob("*.py")):  # once every page is known
+        resolve_links(EXECUTED / "tutorials" / f"{source.stem}.ipynb", f"tutorials/{source.stem}.ipynb", files)
     if run:
         EXECUTED.mkdir(parents=True, exist_ok=True)
         (EXECUTED / "timings.json").write_text(json.dumps({k: round(v, 1) for k, v in timings.items()}, indent=1))

@@ -104,3 +104,26 @@ def test_tutorials_are_jupytext_percent_scripts():
         assert nb.cells[0].cell_type == "markdown" and nb.cells[0].source.startswith("# "), source.name
         code = "\n".join(c.source for c in nb.cells if c.cell_type == "code")
         assert not re.search(r"""["'](/|\.\./)""", code), f"{source.name}: absolute or parent path"
+
+
+def test_tutorial_links_point_at_site_pages(tmp_path):
+    """A notebook's links written as in docs/ (``../mkid.md``) become the site's URLs; a link
+    to a page that does not exist fails the build."""
+    pytest.importorskip("mkdocs")
+    import nbformat
+    from mkdocs.exceptions import PluginError
+    from mkdocs.structure.files import File, Files
+
+    hooks = _load("mkdocs_hooks")
+    site = str(tmp_path / "site")
+    files = Files([File(p, str(tmp_path), site, True) for p in ("mkid.md", "tutorials/a.ipynb", "tutorials/b.ipynb")])
+    nb = nbformat.v4.new_notebook(cells=[nbformat.v4.new_markdown_cell(
+        "[m](../mkid.md#energy) [b](b.ipynb) [web](https://example.org/x.md)")])
+    path = tmp_path / "a.ipynb"
+    nbformat.write(nb, path)
+    hooks.resolve_links(path, "tutorials/a.ipynb", files)
+    assert nbformat.read(path, as_version=4).cells[0].source == (
+        "[m](../../mkid/#energy) [b](../b/) [web](https://example.org/x.md)")
+    nbformat.write(nbformat.v4.new_notebook(cells=[nbformat.v4.new_markdown_cell("[x](../nope.md)")]), path)
+    with pytest.raises(PluginError, match="nope.md"):
+        hooks.resolve_links(path, "tutorials/a.ipynb", files)
