@@ -2,8 +2,6 @@
 # Needs the `docs` extra: python -m pip install -e ".[docs]". Why MkDocs: docs/architecture.md.
 site_name: polypwfs
 site_description: Polychromatic pyramid wavefront sensor with an MKID detector
-repo_url: https://github.com/polypwfs/polypwfs
-edit_uri: ""
 docs_dir: docs
 site_dir: site
 use_directory_urls: true   # tools/mkdocs_hooks.py writes the notebooks' links for it
