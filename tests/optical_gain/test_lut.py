@@ -1,4 +1,4 @@
-"""Optical-gain look-up table: structure, cache, FITS, the paper's trends (H4) and band-edge table (H13).
+"""Optical-gain look-up table: structure, cache, FITS, the paper's trends (H4) and the band-edge rms.
 
 Two configurations:
 
@@ -12,8 +12,6 @@ Two configurations:
 """
 
 from __future__ import annotations
-
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -35,18 +33,6 @@ from polypwfs.optics.dm import DeformableMirror
 from polypwfs.optics.modes import kl_basis
 from polypwfs.optics.pupil import pupil_from_config
 
-DATA = Path(__file__).resolve().parents[1] / "data"
-
-
-def _paper_band_edge_rms() -> dict:
-    """The paper's table "rms error in optical gain estimation when measured at the minimum or
-    maximum wavelength of each colour band" (tests/data/og_band_edge_rms.csv, a copy of the
-    reference table): ``{(band, r0 [m], edge): rms}``."""
-    rows = [l.split(",") for l in (DATA / "og_band_edge_rms.csv").read_text().splitlines() if l and not l.startswith("#")]
-    return {(b, float(r0) / 100, edge): float(v) for b, r0, edge, v in rows[1:]}
-
-
-PAPER_BAND_EDGE_RMS = _paper_band_edge_rms()
 R0 = [0.05, 0.08, 0.16, 0.3]
 
 SMALL = load_preset("keck2-paper").updated(
@@ -122,26 +108,22 @@ def test_small_table_is_monotonic_in_r0(small_lut):
     assert np.all(np.diff(small_lut["optical_gain"].values, axis=0) > 0)
 
 
-def test_band_edge_rms_against_the_paper(paper_basis):
-    """The paper's band-edge table (H13): rms over modes of g(centre) - g(edge).
+def test_band_edge_rms_is_the_studys_standard_absolute_definition():
+    """``band_edge_rms`` (the engine's sensor, standard bands, absolute error, uniform weights)
+    equals that variant of the og_band_edges study computed from the same gains. Which
+    definition reproduces the paper's table is the study's (tests/studies/test_og_band_edges.py)."""
+    from polypwfs.studies.og_band_edges import band_edge_wavelengths, edge_errors
 
-    Reproduced: the lower edge is worse than the upper one, 8 cm worse than 16 cm, the order of
-    magnitude (a few 0.01). Not reproduced: the paper's Z > Y > J > H ordering; our gains vary
-    less with wavelength inside Z than the paper's (docs/optical-gains.md, "Band edges").
-    What the package claims: each entry between 0.18 and 1.25 times the paper's (measured 0.21
-    for Z at 8 cm, lower edge, to 1.14 for H at 16 cm, upper edge); the band-edge definition
-    behind the differences is left to a later study.
-    """
-    ours = band_edge_rms(PAPER_GEOMETRY, basis=paper_basis)  # (band, r0, edge)
-    values = ours.values
-    assert np.all(values[..., 0] > values[..., 1])  # min edge > max edge
-    assert np.all(values[:, 0] > values[:, 1])  # 8 cm > 16 cm
-    for (band, r0, edge), ref in PAPER_BAND_EDGE_RMS.items():
-        mine = float(ours.sel(band=band, r0=r0, edge=edge))
-        assert 0.18 * ref < mine < 1.25 * ref, (band, r0, edge, mine, ref)
-    # the paper's longest band is its best one at 16 cm, ours is at least not the worst band there
-    at16 = ours.sel(r0=0.16, edge="max").values
-    assert at16[-1] < at16.max()
+    cfg = SMALL.updated(**{"telescope.resolution": 48, "pyramid.n_pixels": 12, "dm.n_actuators": 17, "dm.n_modes": 40})
+    pupil = pupil_from_config(cfg.telescope)
+    basis = kl_basis(DeformableMirror.from_config(cfg.dm, cfg.telescope, pupil), 0.16, 25.0, 10)
+    ours = band_edge_rms(cfg, basis=basis)  # (band, r0, edge)
+    wl = band_edge_wavelengths()
+    g = lut_module.FittingErrorGains(cfg, wl, basis=basis).gains([0.08, 0.16])
+    gains = xr.DataArray(g, dims=("r0", "wavelength", "mode"), coords={"r0": [0.08, 0.16], "wavelength": wl})
+    study = edge_errors(gains, basis.variances).sel(band_set="standard", error_kind="absolute", weighting="uniform")
+    np.testing.assert_allclose(ours.values, study.transpose("band", "r0", "edge").values, rtol=1e-9)
+    assert ours.values.min() > 1e-3  # the gains do change across every band
 
 
 def test_cache_reuses_a_table_with_the_same_key(small_lut, tmp_path, monkeypatch):
