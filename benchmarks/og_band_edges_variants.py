@@ -4,7 +4,8 @@ The paper's optical configuration (``keck2-paper``: 10 m, 50 px per pupil image,
 every wavelength, the 500-mode correction band) on a 100 px pupil for its 20 lowest KL modes,
 the configuration of ``tests/studies/test_og_band_edges.py::test_chosen_definition_against_the_paper``:
 for every band set and error kind (uniform weights), each entry's ratio to the paper's table
-(min-max), max |ln ratio| and the lower/upper asymmetry. The source of the table in
+(min-max), max |ln ratio| and the lower/upper asymmetry; and the chosen definition with r0
+quoted at 550 nm instead of 500 nm. The source of the table in
 docs/optical-gains.md ("Band edges").
 
 Prints one JSON line, last.
@@ -47,6 +48,18 @@ def main() -> None:
                 "max_abs_log_ratio": round(float(np.abs(np.log(ratio)).max()), 3),
                 "asymmetry_min": round(float(asym.min()), 3), "asymmetry_max": round(float(asym.max()), 3),
             }
+    # r0 quoted at 550 nm instead of 500 nm: the same turbulence has r0(500 nm) = r0 (500/550)^(6/5)
+    r0_500 = np.asarray(study.R0S) * (500.0 / 550.0) ** 1.2
+    g550 = study.per_wavelength_gains(cfg, wl, r0_500, basis=basis, reference=0.8817e-6)
+    gains = xr.DataArray(g550, dims=("r0", "wavelength", "mode"), coords={"r0": list(study.R0S), "wavelength": wl})
+    t = study.edge_errors(gains, basis.variances).sel(weighting="uniform", band_set="contiguous", error_kind="relative")
+    t = t.transpose("band", "r0", "edge").values
+    ratio, asym = t / paper, t[..., 0] / t[..., 1]
+    out["contiguous/relative/r0_at_550nm"] = {
+        "ratio_min": round(float(ratio.min()), 3), "ratio_max": round(float(ratio.max()), 3),
+        "max_abs_log_ratio": round(float(np.abs(np.log(ratio)).max()), 3),
+        "asymmetry_min": round(float(asym.min()), 3), "asymmetry_max": round(float(asym.max()), 3),
+    }
     print(json.dumps(out))
 
 

@@ -180,9 +180,9 @@ def test_chosen_definition_against_the_paper():
     the light from 800 nm, relative error) against the paper's Table tab:rms_og_colours. No
     definition comes within 30% of every entry (docs/optical-gains.md, "Band edges"); this one
     is the closest: measured here each entry 0.81 (Y, 16 cm, upper) to 1.53 (H, 8 cm, lower)
-    times the paper's, max |ln ratio| 0.43, lower/upper asymmetry 2.05-3.48 (paper 2.28-2.67),
-    against 1.14-1.73 with the filters' own edges (these numbers: this test's computation, run
-    on 2026-12-17). The windows are the measured ranges widened by ~10%.
+    times the paper's, max |ln ratio| 0.42, lower/upper asymmetry 2.05-3.48 (paper 2.28-2.67),
+    against 1.14-1.73 with the filters' own edges (these numbers: `python benchmarks/og_band_edges_variants.py`,
+    the same computation, 2026-12-17). The windows are the measured ranges widened by ~10%.
     """
     pupil = pupil_from_config(PAPER_GEOMETRY.telescope)
     basis = kl_basis(DeformableMirror(pupil, 10.0, 26), 0.08, 25.0, 20)
