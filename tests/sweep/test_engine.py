@@ -70,6 +70,17 @@ def test_rerun_computes_nothing(clean, tiny_spec):
     assert_identical(ds1, again)
 
 
+def test_cases_run_in_the_specs_order_across_groups(clean, tiny_spec, tmp_path):
+    """The first grid axis is outermost: r0 = 8 cm on both sensors before 16 cm, not sensor by
+    sensor (a study puts its claim's cases first, docs/sweeps.md)."""
+    out, _ = clean
+    spec = dict(tiny_spec, grid={"atmosphere.r0": ["8 cm", "16 cm"], "pyramid.bands": [["H"], ["J", "H"]]})
+    events = []
+    run_sweep(spec, tmp_path, workers=1, cache=out / "cache", progress=events.append)
+    labels = [e["label"] for e in events if e["event"] == "case"]
+    assert [lab.split("atmosphere.r0=")[1].split(",")[0] for lab in labels] == ["8 cm", "8 cm", "16 cm", "16 cm"], labels
+
+
 def test_corrupt_cache_entry_is_rebuilt(clean, tiny_spec, tmp_path):
     out, ds1 = clean
     cache = tmp_path / "cache"

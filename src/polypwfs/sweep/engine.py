@@ -474,18 +474,22 @@ def _compute(spec, root, todo, out, cache_dir, client, workers, scheduler, emit,
                         seen.add(lk)
                         luts.append(case.config.to_dict(explicit=True))
             group_futures[key] = client.submit(prepare_group, info, luts, key=f"polypwfs-prepare-{key}",
-                                               pure=False, retries=spec.retries)
+                                               pure=False, retries=spec.retries, priority=len(todo) + 1)
         case_futures = {}
         group_of = {c.case_id: key for key, m in members.items() for c in m}
-        order = [c for key in members for c in members[key]] if groups else todo
-        for case in order:
+        # in the spec's order (grid major, zip minor), not group by group: a study puts the cases
+        # of its claim first (``limiting_magnitude``: r0 = 8 cm, compensated, every sensor). The
+        # priority enforces it (dask otherwise breaks ties between single-task submissions by key,
+        # i.e. by case-id hash); the builds come first. A worker changing group loads that
+        # group's system from the cache (_system_for).
+        for i, case in enumerate(todo):
             key = group_of.get(case.case_id)
             payload = {
                 "config": case.config.to_dict(explicit=True), "params": case.params, "coords": case.si, "task": spec.task,
                 "step": spec.hooks.step, "save": list(spec.save), "case_id": case.case_id, "cache": str(cache_dir),
             }
             fut = client.submit(run_case, payload, group_futures.get(key), key=f"polypwfs-case-{case.case_id}",
-                                pure=False, retries=spec.retries)
+                                pure=False, retries=spec.retries, priority=len(todo) - i)
             case_futures[fut] = case
         counts = {"computed": 0, "failed": 0, "calibrations": 0, "luts_built": 0, "prepare_s": 0.0}
         done = resumed
