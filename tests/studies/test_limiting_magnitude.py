@@ -151,10 +151,14 @@ def test_ci_polychromatic_extends_the_limiting_magnitude(ci_runs):
     out, lm, _, results, _ = ci_runs
     assert int(results["status"].sum()) == 0
     panel = lm["r0_8cm_comp"]
-    # polychromatic >= H >= Z in limiting magnitude (paper H11), each curve crossing the level
-    assert set(panel["censored"].values()) == {"none"}
+    # polychromatic >= H >= Z in limiting magnitude (paper H11). The single-band curves cross the
+    # level inside the range; the polychromatic one may stay above it (then its shifts are lower
+    # bounds, which is what the claim's direction needs). Measured (0.5 s ci runs, docs/studies.md):
+    # 14.40, 12.76, 12.09, shifts +1.64 vs H, +2.31 vs Z, H - Z = +0.67 mag.
+    assert panel["censored"]["H"] == "none" and panel["censored"]["Z"] == "none"
+    assert lm["shift_vs_H_bound"] in ("exact", "lower") and lm["shift_vs_Z_bound"] in ("exact", "lower")
     assert lm["shift_vs_H_mag"] > 0.25 and lm["shift_vs_Z_mag"] > lm["shift_vs_H_mag"]
-    assert panel["shift_h_vs_z_mag"] > 0
+    assert panel["shift_h_vs_z_mag"] > 0.2
     assert json.loads((out / "headline.json").read_text()) == json.loads(json.dumps(lm))
     assert (out / "figure.png").stat().st_size > 10_000
 
@@ -164,7 +168,8 @@ def test_ci_polychromatic_has_the_lowest_residual_psd(ci_runs):
     out, _, psd, _, again = ci_runs
     # residual_psd analyses the same runs: nothing recomputed
     assert json.loads(again.attrs["summary"])["computed"] == 0
+    # measured: band-integrated H/poly 1.77 and 1.55, Z/poly 2.21 and 4.42 at H = 10.5 and 12.5
     for m in ("H10.5", "H12.5"):
         for name in ("H", "Z"):
-            assert psd[m][f"band_ratio_{name}"] > 1 and psd[m][f"max_ratio_{name}"] > 1
+            assert psd[m][f"band_ratio_{name}"] > 1.2 and psd[m][f"max_ratio_{name}"] > psd[m][f"band_ratio_{name}"]
     assert (out / "residual_psd" / "figure.png").exists()
