@@ -207,3 +207,30 @@ def test_band_validation():
         Band("X", 1e-6, 0.9e-6, 0.95e-6)
     with pytest.raises(ValueError, match="centre"):
         Band("X", 1e-6, 1.1e-6, 1.2e-6)
+
+
+# ---------------------------------------------------------------- monochromatic bands
+def test_monochromatic_band_by_wavelength():
+    from polypwfs.spectral.bands import MONOCHROMATIC_WIDTH_M, monochromatic_band
+
+    b = get_band("1250nm")
+    assert b.name == "1250nm" and b.centre_m == 1.25e-6
+    assert b.end_m - b.start_m == pytest.approx(MONOCHROMATIC_WIDTH_M, rel=1e-9)
+    assert get_band("1.25um") == b == get_band(" 1250 NM ") == monochromatic_band(1.25e-6)
+    assert b.sample_wavelengths(1)[0].tolist() == [1.25e-6]
+    # sorted with the standard bands, and rejected where it overlaps one
+    assert [x.name for x in resolve_bands(["Z", "1100nm", "H"])] == ["Z", "1100nm", "H"]
+    with pytest.raises(ValueError, match="overlap"):
+        resolve_bands(["J", "1300nm"])
+    with pytest.raises(ValueError, match=r"between 100 nm and 20 um \(got 50 nm\)"):
+        get_band("50nm")
+    with pytest.raises(ValueError, match=r"unknown band '1250'.*or a wavelength such as 1250nm"):
+        get_band("1250")
+
+
+def test_monochromatic_band_in_a_configuration():
+    from polypwfs.config import load_preset
+
+    cfg = load_preset("demo").updated(**{"pyramid.bands": ["1500nm"], "optical_gain.tracking": False,
+                                         "optical_gain.compensation": False})
+    assert [b.centre_m for b in resolve_bands(cfg.pyramid.bands)] == [1.5e-6]

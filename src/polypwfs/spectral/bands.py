@@ -13,6 +13,7 @@ are in :mod:`polypwfs.spectral.photometry`. See ``docs/bands.md`` for the equati
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass
 from typing import Iterable, Protocol, Sequence
 
@@ -24,6 +25,8 @@ __all__ = [
     "STANDARD_BANDS",
     "DEFAULT_LAMBDA0_M",
     "get_band",
+    "monochromatic_band",
+    "MONOCHROMATIC_WIDTH_M",
     "resolve_bands",
     "merge_bands",
     "energy_resolution",
@@ -171,14 +174,41 @@ STANDARD_BANDS: dict[str, Band] = {
 }
 
 
+MONOCHROMATIC_WIDTH_M = 1e-9
+"""Width [m] of a monochromatic band (:func:`monochromatic_band`): the interval its photometry
+integrates; the sensor sees its centre only."""
+
+_MONOCHROMATIC = re.compile(r"^\s*(\d+(?:\.\d*)?|\.\d+)\s*(nm|um|µm)\s*$", re.IGNORECASE)
+
+
+def monochromatic_band(wavelength_m: float) -> Band:
+    """A one-wavelength band at ``wavelength_m`` [m] (100 nm - 20 um), named ``"<nm>nm"``.
+
+    It is :data:`MONOCHROMATIC_WIDTH_M` wide, centred on the wavelength, so the photometry of the
+    source has an interval to integrate; with one wavelength per band (its width is far below
+    15% of its centre) the pyramid sees the centre only: a monochromatic sensor, as the paper's
+    noise-versus-wavelength figure uses. ``pyramid.bands: [1250nm]`` selects one.
+    """
+    lam = float(wavelength_m)
+    if not (100e-9 < lam < 20e-6):
+        raise ValueError(f"band: a monochromatic band must lie between 100 nm and 20 um (got {lam * 1e9:g} nm)")
+    half = MONOCHROMATIC_WIDTH_M / 2
+    return Band(f"{lam * 1e9:.6g}nm", lam - half, lam + half, lam)
+
+
 def get_band(name: str) -> Band:
-    """Look up a standard band by name (case-insensitive)."""
+    """Look up a standard band by name (case-insensitive), or a monochromatic band given as a
+    wavelength (``"1250nm"``, ``"1.25um"``; :func:`monochromatic_band`)."""
     key = name.strip().upper()
-    if key not in STANDARD_BANDS:
-        raise ValueError(
-            f"band: unknown band {name!r} (known: {', '.join(STANDARD_BANDS)})"
-        )
-    return STANDARD_BANDS[key]
+    if key in STANDARD_BANDS:
+        return STANDARD_BANDS[key]
+    match = _MONOCHROMATIC.match(name)
+    if match is not None:
+        value, unit = float(match.group(1)), match.group(2).lower()
+        return monochromatic_band(value / (1e9 if unit == "nm" else 1e6))
+    raise ValueError(
+        f"band: unknown band {name!r} (known: {', '.join(STANDARD_BANDS)}, or a wavelength such as 1250nm)"
+    )
 
 
 def merge_bands(bands: Sequence[Band], name: str | None = None) -> Band:
