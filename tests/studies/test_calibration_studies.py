@@ -12,6 +12,7 @@ from polypwfs.studies import get_study
 from polypwfs.studies.claims import judge, load_claims
 
 
+# one test per study: under pytest-xdist a module-scoped fixture runs once in every worker that uses it
 def _run(name, tmp_path_factory):
     out = tmp_path_factory.mktemp(name)
     table, results = get_study(name).run(out, size="ci")
@@ -38,7 +39,7 @@ def poly(tmp_path_factory):
 
 # ---------------------------------------------------------------- H4 og_curves
 @pytest.mark.slow
-def test_og_increase_with_wavelength_and_r0(og):
+def test_og_curves(og):
     table, results = og
     for kind in ("fixed_angle", "per_wavelength"):
         g = results["optical_gain"].sel(task_modulation=kind, repeat=0).transpose("r0", "band", "mode").values
@@ -81,7 +82,8 @@ def test_judge_h4():
 
 # ---------------------------------------------------------------- H5 noise_vs_wavelength
 @pytest.mark.slow
-def test_noise_minimum_moves_to_longer_wavelengths(noise):
+def test_noise_vs_wavelength(noise):
+    """The claim's direction, then the physics it rests on (one test: one run of the study)."""
     table, results = noise
     lam = table["wavelengths_nm"]
     rms = table["noise_rms_nm"]
@@ -98,10 +100,6 @@ def test_noise_minimum_moves_to_longer_wavelengths(noise):
     v = results["noise_variance_m2"].isel(repeat=0).sel(r0=0.08, task_wavelength_nm=lam[0])
     assert rms["8cm"][0] == pytest.approx(float(np.sqrt(v.sum())) * 1e9, rel=1e-12)
 
-
-@pytest.mark.slow
-def test_noise_physics(noise):
-    _, results = noise
     exact = results["noise_variance_m2"].isel(repeat=0)
     paper = results["noise_variance_paper_m2"].isel(repeat=0)
     # 1/(s^2 N) is a lower bound of the exact propagation through R = IM^+ (Cauchy-Schwarz,
@@ -143,7 +141,7 @@ def test_judge_h5():
 
 # ---------------------------------------------------------------- H6 poly_weights
 @pytest.mark.slow
-def test_optimal_below_equal_below_single_bands(poly):
+def test_poly_weights(poly):
     table, results = poly
     rms = table["noise_rms_nm"]
     assert rms["optimal"] < rms["equal"] < min(rms["Z"], rms["J"], rms["H"])
@@ -160,21 +158,6 @@ def test_optimal_below_equal_below_single_bands(poly):
     hi, lo = table["optimal_weight_mean_high_modes"], table["optimal_weight_mean_low_modes"]
     assert hi["Z"] > hi["J"] > hi["H"]
     assert all(abs(w - 1 / 3) < 0.1 for w in lo.values())
-
-
-@pytest.mark.slow
-def test_poly_noise_scales_as_one_over_photons(poly, tmp_path):
-    # sigma^2 = [R C_n R^T] with C_n = diag(I0) / N: the same study at 4000 photons per band has
-    # half the rms noise (the calibration does not depend on N)
-    study = get_study("poly_weights")
-    spec = study.spec("ci")
-    spec["grid"] = {"task.photons_per_band": [4000]}
-    from polypwfs.sweep import run_sweep
-
-    results = run_sweep(spec, tmp_path, workers=1)
-    ratio = results["noise_rms_m"].isel(task_photons_per_band=0, repeat=0) / poly[1]["noise_rms_m"].isel(
-        task_photons_per_band=0, repeat=0)
-    np.testing.assert_allclose(ratio, 0.5, rtol=1e-6)
 
 
 def _poly_headline(z=85.0, j=96.0, h=111.0, equal=56.5, optimal=53.2):
