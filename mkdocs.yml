@@ -108,6 +108,7 @@ nav:
   - Sweeps and studies:
       - sweeps.md
       - studies.md
+      - reproduce.md
   - Command line: cli/index.md
   - API reference:
       - api/index.md
