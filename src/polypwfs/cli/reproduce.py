@@ -7,6 +7,8 @@ status 0 when every study ran, 1 when one failed (after all of them ran), 2 for 
 
 from __future__ import annotations
 
+from typing import Callable
+
 import json
 import sys
 from pathlib import Path
@@ -25,7 +27,7 @@ class _ReproduceProgress:
 
     def __init__(self) -> None:
         self.sweep: sweep_progress | None = None
-        self.handler = None
+        self.handler: Callable[[dict], None] | None = None
 
     def _close(self) -> None:
         if self.sweep is not None:

@@ -25,6 +25,8 @@ with d = 20 cm, n_pix = 4 and C = 5000 photons/pixel/s (MEC's cap, Walter et al.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import xarray as xr
 
@@ -42,7 +44,7 @@ __all__ = ["flux_task", "analyse", "plot", "judge_h1", "judge_h2", "WFS_BANDS", 
 WFS_BANDS = ("Z", "Y", "J", "H")
 """The flux figure's bands (the paper's colour case 2)."""
 
-FLUX_FIGURE = {"magnitude": 10.0, "magnitude_band": "V", "subaperture_m": 0.20, "throughput": 0.25}
+FLUX_FIGURE: dict[str, Any] = {"magnitude": 10.0, "magnitude_band": "V", "subaperture_m": 0.20, "throughput": 0.25}
 """The flux figure's source and system (caption of Fig. ``fig:Flux``); QE = 1 ("incident on the detector")."""
 
 COUNT_RATE = {"magnitude": 10.0, "magnitude_band": "V", "subaperture_m": 0.20, "throughput": 0.40,

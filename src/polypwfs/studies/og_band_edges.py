@@ -42,6 +42,8 @@ as scaled r0 in one batch (:func:`per_wavelength_gains`; tested against one mode
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import xarray as xr
 
@@ -253,7 +255,7 @@ def analyse(results: xr.Dataset) -> dict:
     ``|ln(ratio)|``, the lower/upper asymmetry per band and r0, and the paper's orderings
     (lower edge > upper edge, 8 cm > 16 cm, Z > Y > J > H); the variants sorted by
     ``max_abs_log_ratio``, the best one (``chosen``) and the paper's table."""
-    variants = {}
+    variants: dict[str, dict[str, Any]] = {}
     for name, t in variant_table(results).items():
         entries, ratios, asym = {}, {}, {}
         for b in BANDS:

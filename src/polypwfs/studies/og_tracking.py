@@ -250,7 +250,9 @@ def judge_h8(headlines: dict) -> Verdict:
                "paper is missed; otherwise not reproduced",
 )
 def judge_h9(headlines: dict) -> Verdict:
-    numbers, met, rescued = {}, [], []
+    numbers: dict[str, float] = {}
+    met: list[bool] = []
+    rescued: list[bool] = []
     for case in (2, 4):
         on = _rows(headlines, case=case, frame_rate_hz=250.0, r0_true_m=0.08, compensation=True)
         off = _rows(headlines, case=case, frame_rate_hz=250.0, r0_true_m=0.08, compensation=False)
