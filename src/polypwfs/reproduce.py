@@ -1,10 +1,12 @@
 """Reproduce the paper: run every paper study, judge the headline claims H1-H14, write a report.
 
-``reproduce(out, size)`` runs the studies of :data:`ORDER` (cheapest first), each into
+``reproduce(out, size)`` runs the studies of :data:`ORDER` (cheapest first), then the studies
+beyond the paper of :data:`BEYOND` (issue #10; not with ``paper_only``), each into
 ``OUT/NAME`` (a study that analyses another study's runs, ``SOURCE``, runs its sweep in
 ``OUT/SOURCE``, so the runs are shared), on one dask client for the whole reproduction, then
-judges every registered claim (:mod:`polypwfs.studies.claims`) from the studies'
-``headline.json`` and writes, atomically, ``OUT/verdicts.json`` and ``OUT/index.html``.
+judges every registered claim (:mod:`polypwfs.studies.claims`) and every goal of the studies
+beyond the paper (:mod:`polypwfs.studies.goals`) from the studies' ``headline.json`` and writes,
+atomically, ``OUT/verdicts.json`` and ``OUT/index.html``.
 
 * **Resumable.** A finished study (its ``headline.json`` newer than its ``results.nc`` and every
   case of its spec in ``cases/`` with no failure) is not run again; an interrupted one resumes
@@ -37,7 +39,8 @@ from urllib.parse import quote
 
 from .io import atomic_path, write_json
 
-__all__ = ["ORDER", "CLAIM_TITLES", "SIZES", "reproduce", "check_only", "study_finished", "render_html"]
+__all__ = ["ORDER", "BEYOND", "CLAIM_TITLES", "SIZES", "reproduce", "check_only", "study_finished", "render_html",
+           "judge_beyond"]
 
 SIZES = ("ci", "full")
 
@@ -56,6 +59,18 @@ ORDER: tuple[str, ...] = (
 )
 """The paper's studies in the order they run: cheapest first, so a short session or an
 interrupted reproduction has the most claims judged; ``residual_psd`` after its source."""
+
+BEYOND: tuple[str, ...] = (
+    "adc_residual",  # ADC model evaluation (seconds)
+    "star_colour",  # interaction matrices of 7 spectral types
+    "flattened_pyramid",  # responses of 4 flattenings x 2 band sets
+    "segment_phasing",  # Keck pupil piston scans, photon-noise trials
+    "ncpa",  # one OG-tracked loop, static nulls about its residual screens
+    "adc_feedback",  # two closed loops with photon noise (10 s and 2 s at full size)
+    "pupil_dispersion",  # responses of 4 glasses, 24 registrations, super-resolution
+)
+"""The studies beyond the paper (issue #10), run after the paper's, cheapest first
+(``docs/reproduce.md`` has their cost at each size); ``paper_only`` skips them."""
 
 CLAIM_TITLES: dict[str, tuple[str, tuple[str, ...]]] = {
     "H1": ("Z+Y+J+H gives 2.0-4.5x the flux of H alone (A0 to M)", ("flux_gain",)),
@@ -80,23 +95,31 @@ _BADGE = {
     "reproduced": "#1a7f37", "partly": "#b35900", "not reproduced": "#c62828", "not run": "#6b7280",
     "error": "#7b3fc4",
 }
+_GOAL_BADGE = {"met": "#1a7f37", "not met": "#c62828", "not run": "#6b7280", "error": "#7b3fc4",
+               "no goal": "#57606a"}
 
 
 # --------------------------------------------------------------------------- checks
-def check_only(only) -> tuple[str, ...] | None:
-    """``only`` (names, or one comma-separated string) as a tuple of paper studies, or None.
+def check_only(only, paper_only: bool = False) -> tuple[str, ...] | None:
+    """``only`` (names, or one comma-separated string) as a tuple of studies of :data:`ORDER`
+    and :data:`BEYOND` (only those of :data:`ORDER` with ``paper_only``), or None.
 
     Raises ``ValueError("only: ...")`` naming an unknown study and the allowed names.
     """
     if only is None:
         return None
+    allowed = ORDER if paper_only else ORDER + BEYOND
     names = [n.strip() for n in (only.split(",") if isinstance(only, str) else only)]
     names = [n for n in names if n]
     if not names:
-        raise ValueError(f"only: give at least one study (allowed: {', '.join(ORDER)})")
-    unknown = [n for n in names if n not in ORDER]
+        raise ValueError(f"only: give at least one study (allowed: {', '.join(allowed)})")
+    beyond = [n for n in names if n in BEYOND]
+    if paper_only and beyond:
+        raise ValueError(f"only: {', '.join(map(repr, beyond))} beyond the paper, not with paper_only "
+                         f"(allowed: {', '.join(allowed)})")
+    unknown = [n for n in names if n not in allowed]
     if unknown:
-        raise ValueError(f"only: unknown study {', '.join(map(repr, unknown))} (allowed: {', '.join(ORDER)})")
+        raise ValueError(f"only: unknown study {', '.join(map(repr, unknown))} (allowed: {', '.join(allowed)})")
     return tuple(names)
 
 
@@ -312,13 +335,12 @@ def _missing_cases(sweep: Path, study, size: str) -> int:
 
 
 # --------------------------------------------------------------------------- claims
-def _claims() -> tuple[dict, dict[str, str]]:
-    """The registered claims by id, importing every study module; a module that fails to import
-    is reported (module -> one-line error) instead of hiding the others' claims."""
+def _import_studies() -> dict[str, str]:
+    """Import every study module (registering its claims, goals, descriptions); a module that
+    fails to import is returned (module -> one-line error) instead of hiding the others'."""
     import importlib
 
     from .studies import _catalogue
-    from .studies.claims import CLAIMS
 
     broken = {}
     for module in sorted({m for m, _ in _catalogue().values()}):
@@ -326,6 +348,14 @@ def _claims() -> tuple[dict, dict[str, str]]:
             importlib.import_module(f"polypwfs.studies.{module}")
         except Exception as exc:
             broken[module] = _one_line(exc)
+    return broken
+
+
+def _claims() -> tuple[dict, dict[str, str]]:
+    """The registered claims by id, and the study modules that do not import."""
+    from .studies.claims import CLAIMS
+
+    broken = _import_studies()
     return dict(CLAIMS), broken
 
 
@@ -378,6 +408,52 @@ def judge_all(out: Path, records: dict[str, dict]) -> dict[str, dict]:
     return verdicts
 
 
+def _goals() -> tuple[dict, dict]:
+    """The registered descriptions of the studies beyond the paper and their goals by id."""
+    from .studies.goals import BEYOND_STUDIES, GOALS
+
+    _import_studies()
+    return dict(BEYOND_STUDIES), dict(GOALS)
+
+
+def judge_beyond(out: Path, records: dict[str, dict], names: tuple[str, ...] | None = None) -> dict[str, dict]:
+    """Each study beyond the paper: its title, what issue #10 asks, its headline as rows (label,
+    value, unit), its goals' verdicts (``met`` / ``not met`` / ``not run`` / ``error``) and one
+    ``status`` for the study (``no goal`` when the issue sets none)."""
+    from .studies.goals import judge_goal, overall_status
+
+    described, goals = _goals()
+    result = {}
+    for name in (BEYOND if names is None else names):
+        rec = records.get(name, {})
+        d = described.get(name)
+        headline = _read_json(out / name / "headline.json") if rec.get("state") != "not run" else None
+        raised = rec.get("state") == "failed" and (not rec.get("headline") or rec.get("error_file"))
+        rows, notes = [], []
+        if headline is not None and d is not None:
+            try:
+                rows = [[str(label), value, str(unit)] for label, value, unit in d.rows(headline)]
+            except Exception as exc:  # a headline of another version: the goals are still judged
+                notes.append(f"headline table: {_one_line(exc)} (see headline.json)")
+        verdicts = {}
+        for gid, g in goals.items():
+            if g.study != name:
+                continue
+            if raised:
+                from .studies.claims import Verdict
+
+                v = Verdict("error", notes=[f"study {name} failed: {rec.get('error')}"])
+            else:
+                v = judge_goal(g, headline)
+            verdicts[gid] = {"text": g.text, "source": g.source, "rule": g.rule, **_jsonable(v.to_dict())}
+        status = overall_status([v["status"] for v in verdicts.values()])
+        if status is None:
+            status = "no goal" if headline is not None else ("error" if raised else "not run")
+        result[name] = {"title": d.title if d else name, "issue": d.issue if d else "", "status": status,
+                        "rows": _jsonable(rows), "notes": notes, "goals": verdicts}
+    return result
+
+
 # --------------------------------------------------------------------------- provenance
 def _git_commit() -> str | None:
     """The package's git commit (``abc1234``, ``+dirty`` with local changes), None outside a clone."""
@@ -404,8 +480,10 @@ def reproduce(
     only=None,
     progress: Callable[[dict], None] | None = None,
     cache: str | Path | None = None,
+    paper_only: bool = False,
 ) -> dict:
-    """Run the paper's studies, judge H1-H14, write ``OUT/verdicts.json`` and ``OUT/index.html``.
+    """Run the paper's studies and those beyond it, judge H1-H14 and the goals, write
+    ``OUT/verdicts.json`` and ``OUT/index.html``.
 
     Parameters
     ----------
@@ -417,8 +495,9 @@ def reproduce(
         Run every sweep on it. Otherwise ``scheduler`` (``tcp://HOST:8786``) or one
         ``LocalCluster`` of ``workers`` processes (default one per core), started once, at the
         first sweep with cases to compute.
-    only : names (or ``"a,b"``) of the studies to run this time; the others are not run, but
-        their existing headlines are still judged, so the report stays complete.
+    only : names (or ``"a,b"``) of the studies to run this time (of :data:`ORDER` and
+        :data:`BEYOND`); the others are not run, but their existing headlines are still judged,
+        so the report stays complete.
     progress : callable, optional
         Called with event mappings: ``{"event": "study", "name", "index", "total", "state":
         "start" | "done" | "resumed" | "failed" | "not run" | "skipped", "error"}``; the sweep
@@ -426,14 +505,18 @@ def reproduce(
         study's steps ``{"event": "step", "study", "key", "done", "total"}``.
     cache : folder shared by the sweeps (default ``OUT/cache``; on a cluster, on a file system
         every worker sees).
+    paper_only : bool
+        Do not run the studies beyond the paper (:data:`BEYOND`, after the paper's at the same
+        ``size``); their existing headlines are still shown and judged.
 
     Returns
     -------
     dict
         The content of ``verdicts.json``: ``claims`` (id -> title, paper, studies, thresholds,
-        status, numbers, notes), ``studies`` (name -> state, error, wall time, case counts,
-        files), ``size``, ``version``, ``commit``, ``created``, ``wall_s``, ``failed`` (the
-        studies that failed).
+        status, numbers, notes), ``beyond`` (study -> title, issue, status, rows, notes, goals:
+        id -> text, source, rule, status, numbers, notes), ``studies`` (name -> state, error,
+        wall time, case counts, files; the paper's then those beyond it), ``size``,
+        ``version``, ``commit``, ``created``, ``wall_s``, ``failed`` (the studies that failed).
 
     Raises
     ------
@@ -445,7 +528,7 @@ def reproduce(
 
     t_start = time.perf_counter()
     _check_args(size, workers, scheduler, client)
-    selected = check_only(only)
+    selected = check_only(only, paper_only)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     _check_size_marker(out, size)
@@ -455,7 +538,8 @@ def reproduce(
     available = list_studies()
     studies: dict[str, Any] = {}
     records: dict[str, dict] = {}
-    for name in ORDER:
+    run_order = ORDER + BEYOND
+    for name in run_order:
         if name not in available:
             records[name] = _study_record(out, name, None, "not run", error="not in this version of the package")
             continue
@@ -466,13 +550,13 @@ def reproduce(
 
     with ExitStack() as stack:
         shared = _SharedClient(stack, client, workers, scheduler, _max_threads(studies, size))
-        for index, name in enumerate(ORDER, 1):
-            base = {"event": "study", "name": name, "index": index, "total": len(ORDER)}
+        for index, name in enumerate(run_order, 1):
+            base = {"event": "study", "name": name, "index": index, "total": len(run_order)}
             if name in records:  # not in the package, or its module is broken
                 emit(dict(base, state=records[name]["state"], error=records[name]["error"]))
                 continue
             study = studies[name]
-            if selected is not None and name not in selected:
+            if (selected is not None and name not in selected) or (paper_only and name in BEYOND):
                 records[name] = _study_record(out, name, study, "skipped")
                 emit(dict(base, state="skipped", error=None))
                 continue
@@ -485,12 +569,12 @@ def reproduce(
             emit(dict(base, state=records[name]["state"], error=records[name]["error"],
                       wall_s=records[name].get("run_s")))
 
-    records = {name: records[name] for name in ORDER}  # the report lists them in run order
+    records = {name: records[name] for name in run_order}  # the report lists them in run order
     doc = {
         "size": size, "version": __version__, "commit": _git_commit(), "created": _now(),
         "wall_s": round(time.perf_counter() - t_start, 3),
-        "failed": [n for n in ORDER if records[n]["state"] == "failed"],
-        "studies": records, "claims": judge_all(out, records),
+        "failed": [n for n in run_order if records[n]["state"] == "failed"],
+        "studies": records, "claims": judge_all(out, records), "beyond": judge_beyond(out, records),
     }
     doc = _jsonable(doc)
     write_json(out / "verdicts.json", doc)
@@ -550,6 +634,11 @@ figcaption{font-size:12.5px;color:var(--muted);margin-top:4px}
 .state-failed{color:#c62828;font-weight:600}.state-done,.state-resumed{color:#1a7f37}
 .state-not-run,.state-skipped{color:#6b7280}
 footer{margin-top:40px;color:var(--muted);font-size:12.5px}
+tr.sub td{background:var(--soft);font-weight:600;color:var(--muted);font-size:12.5px;letter-spacing:.3px}
+.goal{margin:0 0 8px}.goal .text{font-weight:600}.goal .source{color:var(--muted);font-size:12px}
+table.numbers.rows{width:100%}table.numbers.rows td:first-child{font-family:inherit;font-size:13px}
+table.numbers.rows th:nth-child(2){text-align:right}table.numbers.rows th:last-child{text-align:left}
+table.numbers td.unit{color:var(--muted);white-space:nowrap}
 """
 
 
@@ -562,7 +651,8 @@ def _href(rel: str) -> str:
 
 
 def _badge(status: str) -> str:
-    return f'<span class="badge" style="background:{_BADGE.get(status, "#6b7280")}">{_e(status)}</span>'
+    colour = _BADGE.get(status) or _GOAL_BADGE.get(status, "#6b7280")
+    return f'<span class="badge" style="background:{colour}">{_e(status)}</span>'
 
 
 def _fmt(value) -> str:
@@ -608,6 +698,19 @@ def _links(out: Path, rec: dict | None) -> str:
     return " ".join(f'<a href="{_href(h)}">{_e(t)}</a>' for h, t in items)
 
 
+def _notes_and_data(notes: list[str], names: list[str], studies: dict, out: Path) -> list[str]:
+    """The notes (if any) and the data links of the named studies, for a card."""
+    parts = []
+    if notes:
+        parts.append('<div class="label">Notes</div>')
+        parts.append('<ul class="notes">' + "".join(f"<li>{_e(n)}</li>" for n in notes) + "</ul>")
+    parts.append('<div class="label">Data</div>')
+    links = [f"<div class='links'><b>{_e(s)}</b> ({_e(studies.get(s, {}).get('state', 'not run'))}): "
+             f"{_links(out, studies.get(s)) or '<span class=empty>no files yet</span>'}</div>" for s in names]
+    parts.append("".join(links) or '<div class="empty">no study</div>')
+    return parts
+
+
 def _claim_section(cid: str, v: dict, doc: dict, out: Path) -> str:
     studies = doc["studies"]
     figures = [(s, studies[s]["figure"]) for s in v["studies"] if studies.get(s, {}).get("figure")]
@@ -622,20 +725,76 @@ def _claim_section(cid: str, v: dict, doc: dict, out: Path) -> str:
         left.append(f"<table class='numbers'><tr><th>quantity</th><th>value</th></tr>{rows}</table>")
     else:
         left.append('<div class="empty">none</div>')
-    if v["notes"]:
-        left.append('<div class="label">Notes</div>')
-        left.append('<ul class="notes">' + "".join(f"<li>{_e(n)}</li>" for n in v["notes"]) + "</ul>")
-    left.append('<div class="label">Data</div>')
-    links = [f"<div class='links'><b>{_e(s)}</b> ({_e(studies.get(s, {}).get('state', 'not run'))}): "
-             f"{_links(out, studies.get(s)) or '<span class=empty>no files yet</span>'}</div>" for s in v["studies"]]
-    left.append("".join(links) or '<div class="empty">no study</div>')
-    right = "".join(
-        f'<figure><a href="{_href(f)}"><img src="{_href(f)}" alt="figure of {_e(s)}" loading="lazy"></a>'
-        f"<figcaption>{_e(s)}: <code>{_e(f)}</code></figcaption></figure>" for s, f in figures)
+    left.extend(_notes_and_data(v["notes"], v["studies"], studies, out))
+    right = "".join(_figure(s, f) for s, f in figures)
     cls = "body" if figures else "body nofig"
     return (f'<section class="claim" id="{_e(cid)}"><header><h3><span class="id">{_e(cid)}</span>{_e(v["title"])}</h3>'
             f'{_badge(v["status"])}</header><div class="{cls}"><div>{"".join(left)}</div>'
             + (f"<div>{right}</div>" if figures else "") + "</div></section>")
+
+
+def _figure(name: str, rel: str) -> str:
+    return (f'<figure><a href="{_href(rel)}"><img src="{_href(rel)}" alt="figure of {_e(name)}" loading="lazy"></a>'
+            f"<figcaption>{_e(name)}: <code>{_e(rel)}</code></figcaption></figure>")
+
+
+def _beyond_section(name: str, b: dict, doc: dict, out: Path) -> str:
+    """The card of one study beyond the paper: what issue #10 asks, its goals judged, its
+    numbers (label, value, unit), its data and figure."""
+    rec = doc["studies"].get(name, {})
+    left = ['<div class="label">What issue #10 asks</div>', f"<blockquote>{_e(b['issue'] or b['title'])}</blockquote>"]
+    left.append('<div class="label">Goals, judged from our numbers</div>')
+    if b["goals"]:
+        for gid, g in b["goals"].items():
+            numbers = "; ".join(f"{k} = {_fmt(x)}" for k, x in g["numbers"].items())
+            notes = "".join(f"<br><span class='source'>{_e(n)}</span>" for n in g["notes"])
+            left.append(f'<div class="verdict goal" id="{_e(gid)}">{_badge(g["status"])}<div class="thresholds">'
+                        f'<span class="text">{_e(g["text"])}</span> <span class="source">· {_e(g["source"])}</span><br>'
+                        f'{_e(g["rule"])}' + (f"<br><span class='source'>{_e(numbers)}</span>" if numbers else "")
+                        + f"{notes}</div></div>")
+    else:
+        left.append('<div class="empty">issue #10 sets this study no goal: a measurement, shown by its numbers</div>')
+    left.append('<div class="label">Our numbers</div>')
+    if b["rows"]:
+        rows = "".join(f'<tr><td>{_e(label)}</td><td class="num">{_e(_fmt(value))}</td><td class="unit">{_e(unit)}</td></tr>'
+                       for label, value, unit in b["rows"])
+        left.append(f"<table class='numbers rows'><tr><th>quantity</th><th>value</th><th>unit</th></tr>{rows}</table>")
+    else:
+        left.append('<div class="empty">none yet</div>')
+    left.extend(_notes_and_data(b["notes"], [name], doc["studies"], out))
+    fig = rec.get("figure")
+    cls = "body" if fig else "body nofig"
+    return (f'<section class="claim beyond" id="{_e(name)}"><header><h3><span class="id">{_e(name)}</span>'
+            f'{_e(b["title"])}</h3>{_badge(b["status"])}</header><div class="{cls}"><div>{"".join(left)}</div>'
+            + (f"<div>{_figure(name, fig)}</div>" if fig else "") + "</div></section>")
+
+
+def _beyond_part(doc: dict, out: Path) -> list[str]:
+    beyond = doc.get("beyond") or {}
+    if not beyond:
+        return []
+    goals = [g["status"] for b in beyond.values() for g in b["goals"].values()]
+    counts = {s: goals.count(s) for s in ("met", "not met", "not run", "error")}
+    parts = [
+        "<h2 id='beyond'>Beyond the paper</h2>",
+        "<p class='meta'>Studies of what only a polychromatic sensor can measure, and of its chromatic problems "
+        "(issue #10; the paper's Secs. 2 and 7 name them, it does not quantify them). They test no claim of the "
+        "paper; where the issue sets a goal, it is judged by code from the study's <code>headline.json</code> "
+        f"against the rule shown beside it (<code>polypwfs.studies.goals</code>). Same size as above "
+        f"(<code>{_e(doc['size'])}</code>).</p>",
+        "<div class='counts'>" + "".join(
+            f"<div class='count'><b style='color:{_GOAL_BADGE[s]}'>{n}</b><span>goals {_e(s)}</span></div>"
+            for s, n in counts.items()) + "</div>",
+        "<table><tr><th>study</th><th>what it shows</th><th>goals</th><th>verdict</th></tr>",
+    ]
+    for name, b in beyond.items():
+        goal_links = " ".join(f"<a href='#{_e(gid)}'>{_e(gid.split('/', 1)[1])}</a>&nbsp;{_badge(g['status'])}"
+                              for gid, g in b["goals"].items()) or "<span class='empty'>no goal</span>"
+        parts.append(f"<tr><td><a href='#{_e(name)}'><b>{_e(name)}</b></a></td><td>{_e(b['title'])}</td>"
+                     f"<td>{goal_links}</td><td>{_badge(b['status'])}</td></tr>")
+    parts.append("</table>")
+    parts.extend(_beyond_section(name, b, doc, out) for name, b in beyond.items())
+    return parts
 
 
 def render_html(doc: dict, out: str | Path) -> str:
@@ -657,6 +816,8 @@ def render_html(doc: dict, out: str | Path) -> str:
         "<div class='counts'>" + "".join(
             f"<div class='count'><b style='color:{c}'>{counts[s]}</b><span>{_e(s)}</span></div>" for s, c in _BADGE.items())
         + "</div>",
+        *([f"<p class='meta'>After the claims: <a href='#beyond'>beyond the paper</a>, {len(doc['beyond'])} studies "
+           "of issue #10 and their goals (met / not met).</p>"] if doc.get("beyond") else []),
         "<h2>Summary</h2><table><tr><th>id</th><th>claim</th><th>studies</th><th>verdict</th></tr>",
     ]
     for cid, v in claims.items():
@@ -665,7 +826,11 @@ def render_html(doc: dict, out: str | Path) -> str:
     parts.append("</table>")
     parts.append("<h2>Studies</h2><table><tr><th>#</th><th>study</th><th>state</th><th>cases</th><th>computed</th>"
                  "<th>resumed</th><th>failed</th><th>wall, last call</th><th>Σ case time</th><th>data</th></tr>")
+    beyond_names = set(doc.get("beyond") or ())
     for i, (name, rec) in enumerate(studies.items(), 1):
+        if name in beyond_names and i > 1 and list(studies)[i - 2] not in beyond_names:
+            parts.append("<tr class='sub'><td colspan='10'>beyond the paper (issue #10): function studies, "
+                         "run in the driver after the paper's</td></tr>")
         state = rec["state"]
         err = (f"<span class='err{'' if state == 'failed' else ' quiet'}'>{_e(rec['error'])}</span>"
                if rec.get("error") else "")
@@ -676,7 +841,9 @@ def render_html(doc: dict, out: str | Path) -> str:
                      f"<td class='links'>{_links(out, rec)}</td></tr>")
     parts.append("</table><h2>Claims</h2>")
     parts.extend(_claim_section(cid, v, doc, out) for cid, v in claims.items())
-    parts.append("<footer>Verdicts are computed by code (<code>polypwfs.studies.claims</code>) from each study's "
+    parts.extend(_beyond_part(doc, out))
+    parts.append("<footer>Verdicts are computed by code (<code>polypwfs.studies.claims</code>, "
+                 "<code>polypwfs.studies.goals</code>) from each study's "
                  "<code>headline.json</code> against the rule shown next to it; <code>polypwfs reproduce --out DIR "
                  f"--size {_e(doc['size'])}</code> regenerates this page and resumes unfinished studies. "
                  "See docs/reproduce.md.</footer></main></body></html>")

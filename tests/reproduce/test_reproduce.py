@@ -1,10 +1,12 @@
-"""``polypwfs reproduce`` on two fake studies: resume, failure isolation, verdicts, the report.
+"""``polypwfs reproduce`` on fake studies: resume, failure isolation, verdicts, the report.
 
 The fake sweep study ``fake_sweep`` squares ``task.x`` on an in-process dask worker
 (``reproduce_fake_tasks.square`` counts its calls); the fake function study ``fake_fn`` counts its calls
 and can be made to raise. Claims ``H1`` (on ``fake_sweep``) and ``H2`` (on ``fake_fn``) are
-registered with judges whose verdict follows from the headline numbers; the real paper studies
-are not run here (tests/studies run each at ci size).
+registered with judges whose verdict follows from the headline numbers. ``fake_beyond`` stands
+for a study beyond the paper: a function study whose goal ``fake_beyond/small`` is met when its
+headline's ``error_nm`` is below 10. The real studies are not run here (tests/studies run each
+at ci size; tests/reproduce/test_beyond.py judges the real goals on hand-made headlines).
 """
 
 import json
@@ -22,6 +24,7 @@ from polypwfs.cli import _register_all, app
 from polypwfs.studies import Study
 from polypwfs.studies import claims as claims_mod
 from polypwfs.studies.claims import Claim, Verdict
+from polypwfs.studies.goals import BeyondStudy, Goal
 
 HERE = Path(__file__).parent
 sys.path.insert(0, str(HERE))  # fake_tasks, imported by the in-process dask worker
@@ -44,9 +47,10 @@ def _analyse(results: xr.Dataset) -> dict:
 
 
 class FakeFunction:
-    def __init__(self):
+    def __init__(self, headline=None):
         self.calls = 0
         self.fail = False
+        self.headline = headline or {"value": 2.0}
 
     def __call__(self, out, *, size="full", progress=None):
         self.calls += 1
@@ -55,7 +59,7 @@ class FakeFunction:
         Path(out).mkdir(parents=True, exist_ok=True)
         if progress:
             progress("only step", 1, 1)
-        return {"value": 2.0, "size": size}
+        return {**self.headline, "size": size}
 
 
 def _plot(results: xr.Dataset):
@@ -84,14 +88,30 @@ def client():
         yield c
 
 
+def _judge_small(h):
+    e = h["fake_beyond"]["error_nm"]
+    return Verdict("met" if e < 10.0 else "not met", numbers={"error_nm": e})
+
+
+BEYOND_FN = FakeFunction({"error_nm": 4.0})
+
+
 @pytest.fixture
 def fake(monkeypatch):
     fn = FakeFunction()
-    registry = {"fake_sweep": FakeSweep("fake_sweep", _analyse, _plot), "fake_fn": fn}
+    BEYOND_FN.calls, BEYOND_FN.headline, BEYOND_FN.fail = 0, {"error_nm": 4.0}, False
+    registry = {"fake_sweep": FakeSweep("fake_sweep", _analyse, _plot), "fake_fn": fn, "fake_beyond": BEYOND_FN}
     monkeypatch.setattr(rep, "ORDER", ("fake_fn", "fake_sweep", "fake_missing"))
+    monkeypatch.setattr(rep, "BEYOND", ("fake_beyond",))
+    goals = {"fake_beyond/small": Goal("fake_beyond/small", "fake_beyond", "The error is small.", "issue #0, test",
+                                       "met: error_nm < 10; otherwise not met", _judge_small)}
+    described = {"fake_beyond": BeyondStudy("fake_beyond", "A fake study beyond the paper", "Item 0: measure the error.",
+                                            lambda h: [("error of the fake", h["error_nm"], "nm")])}
+    monkeypatch.setattr(rep, "_goals", lambda: (described, goals))
     monkeypatch.setattr(rep, "CLAIM_TITLES", {"H1": ("sum of squares", ("fake_sweep",)), "H2": ("two", ("fake_fn",)),
                                                "H3": ("missing", ("fake_missing",))})
-    monkeypatch.setattr(studies_pkg, "list_studies", lambda: {"fake_sweep": "sweep", "fake_fn": "function"})
+    monkeypatch.setattr(studies_pkg, "list_studies", lambda: {"fake_sweep": "sweep", "fake_fn": "function",
+                                                              "fake_beyond": "function"})
     monkeypatch.setattr(studies_pkg, "get_study", lambda name: registry[name])
     claims = {
         "H1": Claim("H1", "The sum of squares is 14.", ("fake_sweep",), "reproduced: sum_y = 14", _judge_h1),
@@ -199,7 +219,7 @@ def test_report_flips_with_the_numbers(tmp_path, fake, client, monkeypatch):
     fake_study = FakeSweep("fake_sweep", _analyse)
     object.__setattr__(fake_study, "spec", lambda size="full": json.loads(json.dumps(SPEC_BAD)))
     registry = {"fake_sweep": fake_study, "fake_fn": fake}
-    monkeypatch.setattr(studies_pkg, "get_study", lambda name: registry[name])
+    monkeypatch.setattr(studies_pkg, "get_study", lambda name: {**registry, "fake_beyond": BEYOND_FN}[name])
     doc = rep.reproduce(tmp_path, size="ci", client=client)
     assert doc["claims"]["H1"]["status"] == "not reproduced" and doc["claims"]["H1"]["numbers"] == {"sum_y": 21.0}
     assert re.search(r'<span class="badge"[^>]*>not reproduced</span>', _section((tmp_path / "index.html").read_text(), "H1"))
@@ -272,7 +292,7 @@ def test_cli_exit_code_follows_failures(tmp_path, cli, fake, client, monkeypatch
     fake.fail = True
     r = cli.invoke(app, ["reproduce", "--out", str(tmp_path), "--size", "ci"])
     assert r.exit_code == 1, r.output
-    assert json.loads(r.stdout) == {"H1": "reproduced", "H2": "error", "H3": "not run"}
+    assert json.loads(r.stdout) == {"H1": "reproduced", "H2": "error", "H3": "not run", "fake_beyond/small": "met"}
     assert "failed studies: fake_fn" in r.stderr
     fake.fail = False
     r = cli.invoke(app, ["reproduce", "--out", str(tmp_path), "--size", "ci"])
@@ -294,3 +314,103 @@ def test_order_runs_every_claimed_study_and_sources_first():
         source = getattr(get_study(name), "source", None)
         if source:
             assert rep.ORDER.index(source) < rep.ORDER.index(name), name
+
+
+# ---------------------------------------------------------------- beyond the paper
+def _card(page: str, name: str) -> str:
+    m = re.search(rf'<section class="claim beyond" id="{name}">(.*?)</section>', page, re.S)
+    assert m, f"no card for {name}"
+    return m.group(1)
+
+
+def test_beyond_studies_run_after_the_paper_and_their_goals_are_judged(tmp_path, fake, client):
+    doc = rep.reproduce(tmp_path, size="ci", client=client)
+    assert list(doc["studies"]) == ["fake_fn", "fake_sweep", "fake_missing", "fake_beyond"]
+    assert BEYOND_FN.calls == 1 and doc["studies"]["fake_beyond"]["state"] == "done"
+    assert json.loads((tmp_path / "fake_beyond" / "headline.json").read_text()) == {"error_nm": 4.0, "size": "ci"}
+    b = doc["beyond"]["fake_beyond"]
+    assert b["status"] == "met" and b["goals"]["fake_beyond/small"]["status"] == "met"
+    assert b["goals"]["fake_beyond/small"]["numbers"] == {"error_nm": 4.0}
+    assert b["rows"] == [["error of the fake", 4.0, "nm"]]
+    page = (tmp_path / "index.html").read_text()
+    card = _card(page, "fake_beyond")
+    assert "Item 0: measure the error." in card and "met: error_nm &lt; 10" in card
+    assert re.search(r'<span class="badge"[^>]*>met</span>', card)
+    assert re.search(r'<td>error of the fake</td><td class="num">4</td><td class="unit">nm</td>', card)
+    assert page.index("<h2 id='beyond'>Beyond the paper</h2>") > page.index("<h2>Claims</h2>")
+
+    again = rep.reproduce(tmp_path, size="ci", client=client)  # finished: not run again
+    assert BEYOND_FN.calls == 1 and again["studies"]["fake_beyond"]["state"] == "resumed"
+    assert again["beyond"]["fake_beyond"]["status"] == "met"
+
+
+def test_a_goal_missed_by_the_headline_reads_not_met(tmp_path, fake, client):
+    BEYOND_FN.headline = {"error_nm": 12.0}
+    doc = rep.reproduce(tmp_path, size="ci", client=client)
+    assert doc["beyond"]["fake_beyond"]["goals"]["fake_beyond/small"]["status"] == "not met"
+    assert doc["beyond"]["fake_beyond"]["status"] == "not met"
+    card = _card((tmp_path / "index.html").read_text(), "fake_beyond")
+    assert re.search(r'<span class="badge"[^>]*>not met</span>', card) and ">met</span>" not in card
+
+
+def test_paper_only_skips_the_studies_beyond_but_still_shows_their_results(tmp_path, fake, client):
+    doc = rep.reproduce(tmp_path, size="ci", client=client, paper_only=True)
+    assert BEYOND_FN.calls == 0 and doc["studies"]["fake_beyond"]["state"] == "skipped"
+    assert doc["beyond"]["fake_beyond"]["status"] == "not run"
+    assert doc["beyond"]["fake_beyond"]["goals"]["fake_beyond/small"]["status"] == "not run"
+    rep.reproduce(tmp_path, size="ci", client=client, only="fake_beyond")  # runs it, and only it
+    assert BEYOND_FN.calls == 1
+    doc = rep.reproduce(tmp_path, size="ci", client=client, paper_only=True)
+    assert BEYOND_FN.calls == 1 and doc["beyond"]["fake_beyond"]["status"] == "met"
+
+
+def test_a_failing_study_beyond_is_recorded_and_its_goals_read_error(tmp_path, fake, client):
+    BEYOND_FN.fail = True
+    doc = rep.reproduce(tmp_path, size="ci", client=client)
+    assert doc["failed"] == ["fake_beyond"] and doc["studies"]["fake_sweep"]["state"] == "done"
+    assert doc["beyond"]["fake_beyond"]["goals"]["fake_beyond/small"]["status"] == "error"
+    assert doc["beyond"]["fake_beyond"]["status"] == "error"
+
+
+def test_a_judge_returning_a_claim_status_is_an_error(tmp_path, fake, client, monkeypatch):
+    described, goals = rep._goals()
+    bad = {"fake_beyond/small": Goal("fake_beyond/small", "fake_beyond", "t", "s", "r", lambda h: Verdict("reproduced"))}
+    monkeypatch.setattr(rep, "_goals", lambda: (described, bad))
+    doc = rep.reproduce(tmp_path, size="ci", client=client)
+    g = doc["beyond"]["fake_beyond"]["goals"]["fake_beyond/small"]
+    assert g["status"] == "error" and "'reproduced'" in g["notes"][0]
+
+
+def test_a_headline_table_that_raises_is_a_note_not_a_crash(tmp_path, fake, client, monkeypatch):
+    described, goals = rep._goals()
+    broken = {"fake_beyond": BeyondStudy("fake_beyond", "t", "i", lambda h: [("x", h["no such key"], "")])}
+    monkeypatch.setattr(rep, "_goals", lambda: (broken, goals))
+    doc = rep.reproduce(tmp_path, size="ci", client=client)
+    b = doc["beyond"]["fake_beyond"]
+    assert b["rows"] == [] and b["notes"][0].startswith("headline table: KeyError") and b["status"] == "met"
+
+
+def test_only_and_paper_only_refuse_a_study_beyond(tmp_path):
+    assert rep.check_only("adc_feedback,dispersion") == ("adc_feedback", "dispersion")
+    with pytest.raises(ValueError, match=r"^only: 'adc_feedback' beyond the paper, not with paper_only"):
+        rep.check_only("adc_feedback,dispersion", paper_only=True)
+
+
+def test_cli_paper_only_with_a_study_beyond_is_one_line(tmp_path, cli):
+    r = cli.invoke(app, ["reproduce", "--out", str(tmp_path / "o"), "--paper-only", "--only", "ncpa"])
+    assert r.exit_code == 2, r.output
+    lines = [line for line in r.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: --only: 'ncpa' beyond the paper, not with --paper-only"), lines
+    assert not (tmp_path / "o").exists()
+
+
+def test_beyond_lists_every_registered_study_beyond_the_paper():
+    """The real BEYOND: each study of issue #10 is a registered study, described for the report,
+    not a paper study, and every goal belongs to one of them."""
+    from polypwfs.studies import list_studies
+    from polypwfs.studies.goals import load_goals
+
+    described, goals = load_goals()
+    assert set(rep.BEYOND) == set(described) and len(rep.BEYOND) == 7
+    assert set(rep.BEYOND) <= set(list_studies()) and not set(rep.BEYOND) & set(rep.ORDER)
+    assert {g.study for g in goals.values()} <= set(rep.BEYOND)

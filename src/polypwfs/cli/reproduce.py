@@ -1,8 +1,10 @@
-"""``polypwfs reproduce``: every paper study, the verdicts of H1-H14, and the report.
+"""``polypwfs reproduce``: every paper study and those beyond it, the verdicts of H1-H14 and of
+the goals of issue #10, and the report.
 
 Progress goes to stderr (one line per study; each sweep's bar or case lines, as ``polypwfs
-study``), the verdicts to stdout as one JSON document ``{"H1": "reproduced", ...}``. Exit
-status 0 when every study ran, 1 when one failed (after all of them ran), 2 for bad input.
+study``), the verdicts to stdout as one JSON document ``{"H1": "reproduced", ...,
+"adc_feedback/converges": "met", ...}`` (claims, then goals). Exit status 0 when every study
+ran, 1 when one failed (after all of them ran), 2 for bad input.
 """
 
 from __future__ import annotations
@@ -62,15 +64,18 @@ class _ReproduceProgress:
 
 
 def register(app: typer.Typer) -> None:
-    @app.command("reproduce", help="Run every study of the paper (resumable), judge H1-H14, write OUT/index.html.")
+    @app.command("reproduce", help="Run every study of the paper, then those beyond it (issue #10; resumable), judge "
+                                   "H1-H14 and the goals, write OUT/index.html.")
     def reproduce_cmd(
         out: Path = typer.Option(None, "--out", help="output folder: one sub-folder per study, verdicts.json, index.html "
                                                      "(re-running resumes it) [required]"),
         size: str = typer.Option("full", "--size", help="full (the paper's systems) or ci (the same protocols, small)"),
         workers: int = typer.Option(None, "--workers", help="local worker processes, 1 thread each (default: one per core)"),
         scheduler: str = typer.Option(None, "--scheduler", help="address of a running dask scheduler, tcp://HOST:8786"),
-        only: str = typer.Option(None, "--only", help="comma-separated studies to run this time (the others' existing "
-                                                      "results are still judged)"),
+        only: str = typer.Option(None, "--only", help="comma-separated studies to run this time, of the paper or beyond "
+                                                      "it (the others' existing results are still judged)"),
+        paper_only: bool = typer.Option(False, "--paper-only", help="do not run the studies beyond the paper (their "
+                                                                    "existing results are still shown)"),
         cache: Path = typer.Option(None, "--cache", help="folder of built systems shared by the sweeps (default OUT/cache)"),
     ) -> None:
         from ..reproduce import SIZES, check_only, reproduce
@@ -79,23 +84,27 @@ def register(app: typer.Typer) -> None:
             fail(f"--size: must be 'full' or 'ci' (got {size!r})")
         _check_cluster(workers, scheduler)
         try:
-            check_only(only)
+            check_only(only, paper_only)
         except ValueError as exc:
-            fail(f"--{exc}")
+            fail(f"--{exc}".replace("not with paper_only", "not with --paper-only"))
         if out is None:
             fail("--out: required (the folder of the reproduction)")
         check_output_dir(out, "--out")
         try:
             with _ReproduceProgress() as progress:
                 doc = reproduce(out, size=size, workers=workers, scheduler=scheduler, only=only, progress=progress,
-                                cache=cache)
+                                cache=cache, paper_only=paper_only)
         except ValueError as exc:  # the folder holds the other size
             text = str(exc)
             fail(f"--{text}" if text.startswith("size:") else text)
         for cid, v in doc["claims"].items():
             console.print(f"{cid:>4}  {v['status']:<15} {v['title']}", highlight=False, soft_wrap=True)
+        goals = {gid: g["status"] for b in doc["beyond"].values() for gid, g in b["goals"].items()}
+        for gid, status in goals.items():
+            console.print(f"      {status:<15} {gid}", highlight=False, soft_wrap=True)
         console.print(f"report: {Path(out) / 'index.html'}", highlight=False)
-        sys.stdout.write(json.dumps({cid: v["status"] for cid, v in doc["claims"].items()}, indent=1) + "\n")
+        verdicts = {cid: v["status"] for cid, v in doc["claims"].items()} | goals
+        sys.stdout.write(json.dumps(verdicts, indent=1) + "\n")
         sys.stdout.flush()
         if doc["failed"]:
             console.print(f"[red]failed studies:[/red] {', '.join(doc['failed'])}", highlight=False)

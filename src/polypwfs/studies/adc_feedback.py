@@ -18,7 +18,8 @@ once by a push-pull of the rotation on a diffraction-limited source). Reported:
 * the same loop with the sign of the gain flipped (it must diverge: its maximum chromatic tilt).
 
 Sizes: ``full`` is the demo sampling on a 10 m telescope (80 px, 20 px per pupil image, 100 KL
-modes, r0 = 16 cm), 10 s at 500 Hz; ``ci`` a 40 px, 40-mode system for 0.5 s.
+modes, r0 = 16 cm), 10 s at 500 Hz; ``ci`` a 40 px, 40-mode system for 2 s (long enough for the
+loop to converge, about 1 s), the sign-flipped loop 0.5 s (it has diverged by then).
 """
 
 from __future__ import annotations
@@ -33,6 +34,8 @@ from ..control.adc_feedback import ADCFeedback, calibrate_rotation_response, chr
 from ..optics.adc import LAMBDA_Z_OVER_D_MAS, MAS
 from ..simulation.loop import BLAS_THREADS, ClosedLoop, build
 from . import register
+from .claims import Verdict
+from .goals import beyond, goal
 from .products import write_products
 
 __all__ = ["adc_feedback", "feedback_run", "study_config", "GOAL_LAMBDA_Z_OVER_D"]
@@ -48,7 +51,7 @@ def study_config(size: str = "full", **changes):
         "optical_gain.tracking": False, "optical_gain.compensation": False,
         "detector.kind": "ideal", "pyramid.wavelengths_per_band": 1,  # as the committed results
         "adc.enabled": True, "adc.zenith_angle": 45.0, "adc.set_zenith_angle": 30.0, "run.settle_time": 0.0,
-        "run.duration": 10.0 if size == "full" else 0.5,
+        "run.duration": 10.0 if size == "full" else 2.0,
     }
     if size == "ci":
         base.update({"telescope.resolution": 40, "pyramid.n_pixels": 10, "dm.n_actuators": 11, "dm.n_modes": 40})
@@ -175,10 +178,11 @@ def _figure(runs: dict[str, xr.Dataset]):
 
 @register("adc_feedback")
 def adc_feedback(out: str | Path, *, size: str = "full", progress=None) -> dict:
-    """Feedback loop and the sign-flipped one (2 s at full size); write results.nc, figure.png, headline.json."""
+    """Feedback loop and the sign-flipped one (2 s at full size, 0.5 s at ci); write results.nc, figure.png, headline.json."""
     cfg = study_config(size)
     runs, head = {}, {}
-    for i, (name, gain, frames) in enumerate((("feedback", 0.5, None), ("sign_flipped", -0.5, min(cfg.n_frames, int(2 * cfg.control.frame_rate))))):
+    flipped_frames = min(cfg.n_frames, int((2.0 if size == "full" else 0.5) * cfg.control.frame_rate))
+    for i, (name, gain, frames) in enumerate((("feedback", 0.5, None), ("sign_flipped", -0.5, flipped_frames))):
         ds, summary = feedback_run(cfg, gain=gain, n_frames=frames)
         runs[name], head[name] = ds, summary
         if progress:
@@ -188,3 +192,63 @@ def adc_feedback(out: str | Path, *, size: str = "full", progress=None) -> dict:
     head["source"] = f"{cfg.source.spectral_type} H = {cfg.source.magnitude:g}, photon noise"
     merged = xr.concat([ds.expand_dims(run=[k]) for k, ds in runs.items()], dim="run", join="outer", combine_attrs="drop_conflicts")
     return write_products(out, merged, head, _figure(runs))
+
+
+# --------------------------------------------------------------------------- in the reproduction report
+@beyond("adc_feedback", title="ADC feedback from the chromatic tilt of the per-band reconstructions",
+        issue="Item 2 (paper Sec. 7.3): start with the ADC set for the wrong zenith angle (30° at 45°); close a "
+              "slow loop on the ADC rotation from the per-band tip/tilt; show the residual chromatic tilt before and "
+              "after, how long the loop takes to converge, the K-band Strehl and the Z-band sensing gain recovered.")
+def report_rows(h: dict) -> list[tuple[str, object, str]]:
+    """The headline as the report's table: the feedback loop, then the sign-flipped one."""
+    f, b = h["feedback"], h["sign_flipped"]
+    return [
+        ("source", h["source"], ""),
+        ("residual chromatic tilt p-v, start", f["chromatic_tilt_before_lambda_z_over_d"], "λ_Z/D"),
+        ("first below the goal", f["time_first_below_goal_s"], "s"),
+        ("residual chromatic tilt p-v, end", f["chromatic_tilt_after_lambda_z_over_d"], "λ_Z/D"),
+        ("after the first: updates below the goal", f["fraction_of_updates_below_goal_after_that"], "fraction"),
+        ("after the first: median / max", f"{f['median_after_first_below_goal_lambda_z_over_d']:.3g} / "
+                                          f"{f['max_after_first_below_goal_lambda_z_over_d']:.3g}", "λ_Z/D"),
+        ("ADC rotation start / end / correct", f"{f['rotation_start_deg']:.2f} / {f['rotation_end_deg']:.2f} / "
+                                               f"{f['rotation_correct_deg']:.2f}", "°"),
+        ("Z-band sensing gain start / end", f"{f['z_sensing_gain_start']:.3f} / {f['z_sensing_gain_end']:.3f}", ""),
+        ("K-band Strehl, first / last 20%", f"{f['strehl_k_first_20pc']:.3f} / {f['strehl_k_last_20pc']:.3f}", ""),
+        ("run length", f["frames"], "frames"),
+        ("sign flipped: maximum chromatic tilt", b["max_chromatic_tilt_lambda_z_over_d"], "λ_Z/D"),
+    ]
+
+
+def _magnitude(source: str) -> float | None:
+    import re
+
+    m = re.search(r"\bH = ([-+\d.]+)", source)
+    return float(m.group(1)) if m else None
+
+
+@goal("adc_feedback/converges", study="adc_feedback", source="issue #10, item 2 (goal)",
+      text="Residual chromatic tilt below 0.1 λ_Z/D within 10 s, with photon noise at H = 10.",
+      rule="met: the residual chromatic tilt (p-v over the sensing wavelengths) first falls below 0.1 λ_Z/D "
+           "at ≤ 10 s and is below it at the end of the run, on a run with photon noise at H ≥ 10; otherwise not met")
+def _converges(headlines: dict[str, dict]) -> Verdict:
+    h = headlines["adc_feedback"]
+    f, goal_ = h["feedback"], h.get("goal_lambda_z_over_d", GOAL_LAMBDA_Z_OVER_D)
+    t, end = f["time_first_below_goal_s"], f["chromatic_tilt_after_lambda_z_over_d"]
+    mag, noisy = _magnitude(h.get("source", "")), "photon noise" in h.get("source", "")
+    reached = t is not None and np.isfinite(t) and t <= 10.0
+    ok = reached and end < goal_ and noisy and mag is not None and mag >= 10.0
+    notes = [] if noisy and mag is not None and mag >= 10.0 else [f"run not at the goal's conditions: {h.get('source')!r}"]
+    return Verdict("met" if ok else "not met", numbers={"time_first_below_goal_s": t, "tilt_end_lambda_z_over_d": end,
+                                                        "goal_lambda_z_over_d": goal_, "source_h_mag": mag}, notes=notes)
+
+
+@goal("adc_feedback/sign_flipped_diverges", study="adc_feedback", source="issue #10, Tests",
+      text="The feedback loop converges, and it diverges with the sign flipped.",
+      rule="met: with the gain's sign flipped the chromatic tilt grows beyond its start and never falls below "
+           "0.1 λ_Z/D; otherwise not met")
+def _sign_flipped(headlines: dict[str, dict]) -> Verdict:
+    b = headlines["adc_feedback"]["sign_flipped"]
+    start, peak, t = b["chromatic_tilt_before_lambda_z_over_d"], b["max_chromatic_tilt_lambda_z_over_d"], b["time_first_below_goal_s"]
+    never = t is None or not np.isfinite(t)
+    return Verdict("met" if peak > start and never else "not met",
+                   numbers={"tilt_start_lambda_z_over_d": start, "tilt_max_lambda_z_over_d": peak, "time_first_below_goal_s": t})

@@ -26,20 +26,23 @@ from typing import Callable, Literal
 __all__ = ["Claim", "Verdict", "CLAIMS", "claim", "judge", "load_claims", "STATUSES"]
 
 STATUSES = ("reproduced", "partly", "not reproduced", "not run", "error")
-Status = Literal["reproduced", "partly", "not reproduced", "not run", "error"]
+"""What a claim's verdict can read."""
+_VERDICT_STATUSES = STATUSES + ("met", "not met")  # + the goals beyond the paper (goals.py)
+Status = Literal["reproduced", "partly", "not reproduced", "not run", "error", "met", "not met"]
 
 
 @dataclass
 class Verdict:
-    """The outcome of one claim: a status, the numbers it rests on, and notes (one line each)."""
+    """The outcome of one claim (or goal, :mod:`polypwfs.studies.goals`): a status, the numbers
+    it rests on, and notes (one line each)."""
 
     status: Status
     numbers: dict[str, float | int | str | None] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
 
     def __post_init__(self) -> None:
-        if self.status not in STATUSES:
-            raise ValueError(f"verdict: status must be one of {', '.join(STATUSES)} (got {self.status!r})")
+        if self.status not in _VERDICT_STATUSES:
+            raise ValueError(f"verdict: status must be one of {', '.join(_VERDICT_STATUSES)} (got {self.status!r})")
 
     def to_dict(self) -> dict:
         return {"status": self.status, "numbers": dict(self.numbers), "notes": list(self.notes)}
@@ -95,7 +98,10 @@ def load_claims() -> dict[str, Claim]:
 
 
 def judge(c: Claim, headlines: dict[str, dict | None]) -> Verdict:
-    """The verdict of claim ``c`` from the studies' headlines (None: the study has not run)."""
+    """The verdict of claim ``c`` from the studies' headlines (None: the study has not run).
+
+    ``c`` may be a :class:`~polypwfs.studies.goals.Goal` (its ``statuses`` are ``met``, ``not
+    met``, ...); a judge returning a status of the other kind gives ``error``."""
     missing = [s for s in c.studies if headlines.get(s) is None]
     if missing:
         return Verdict("not run", notes=[f"no headline for {', '.join(missing)}"])
@@ -105,4 +111,7 @@ def judge(c: Claim, headlines: dict[str, dict | None]) -> Verdict:
         return Verdict("error", notes=[f"{type(exc).__name__}: {exc}"])
     if not isinstance(v, Verdict):
         return Verdict("error", notes=[f"judge of {c.id} returned {type(v).__name__}, not a Verdict"])
+    allowed = getattr(c, "statuses", STATUSES)
+    if v.status not in allowed:
+        return Verdict("error", numbers=v.numbers, notes=[f"judge of {c.id} returned {v.status!r} (allowed: {', '.join(allowed[:-2])})"])
     return v

@@ -24,6 +24,7 @@ import xarray as xr
 from ..spectral.bands import get_band
 from ..wfs.pyramid import PyramidSignal
 from . import register
+from .goals import beyond
 from .products import write_products
 from .pupil_dispersion import AMPLITUDE, _pyramid, _setup
 from .pwfs_response import BandedPyramid, modal_noise, response_curve, signal_jacobian
@@ -130,3 +131,21 @@ def flattened_pyramid(out: str | Path, *, size: str = "full", progress=None) -> 
     if progress:
         progress("flattened_pyramid", 1, 1)
     return write_products(out, ds, headline(ds), _figure(ds))
+
+
+# --------------------------------------------------------------------------- in the reproduction report
+@beyond("flattened_pyramid", title="The flattened pyramid: overlapping pupil images (Fauvarque et al. 2017)",
+        issue="Item 7 (paper Sec. 2): a pyramid with a configurable apex angle such that the pupil images overlap; "
+              "its sensitivity and linearity against the 4-face pyramid for one band and for four bands. "
+              "No goal: a measurement (a negative result is a result).")
+def report_rows(h: dict) -> list[tuple[str, object, str]]:
+    """Per band set and flattening: sensitivity (low / high order, vs the 4-face pyramid) and linear range."""
+    rows: list[tuple[str, object, str]] = []
+    for key, v in h.items():
+        bands, _, flat = key.partition("_flattening")
+        label = f"{'Z+Y+J+H' if bands == 'ZYJH' else bands}, flattening {flat}{' (images overlap)' if v['images_overlap'] else ''}"
+        rows.append((f"{label}: sensitivity low / high order", f"{v['low_order_relative_sensitivity']:.3f} / "
+                                                             f"{v['high_order_relative_sensitivity']:.3f}", "× 4-face"))
+        lr = v["linear_range_nm"]
+        rows.append((f"{label}: linear range of KL {' / '.join(lr)}", " / ".join(f"{x:.0f}" for x in lr.values()), "nm rms"))
+    return rows

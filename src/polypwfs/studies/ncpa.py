@@ -35,6 +35,8 @@ from ..optics.ncpa import ChromaticNCPA, chromatic_ncpa_estimate, sensor_path_si
 from ..reconstruction.calibration import push_pull
 from ..simulation.loop import BLAS_THREADS, AOSystem, ClosedLoop, build
 from . import register
+from .claims import Verdict
+from .goals import beyond, goal
 from .products import run_study
 
 __all__ = ["residual_screens", "sky_optical_gains", "analyse_ncpa", "ncpa"]
@@ -258,3 +260,55 @@ def ncpa(out: str | Path, *, size: str = "full", progress=None) -> dict:
         return analyse_ncpa(cfg, n_frames=n_frames, n_screens=n_screens, cache_dir=Path(out) / "cache")
 
     return run_study(out, "ncpa", analyse, plot_ncpa, progress)
+
+
+# --------------------------------------------------------------------------- in the reproduction report
+@beyond("ncpa", title="Chromatic NCPA, PWFS offsets and optical gains",
+        issue="Item 5 (paper Sec. 7.5): static chromatic NCPA in the sensor path, PWFS offsets calibrated on a "
+              "diffraction-limited source as at Keck; show the over-application of the offsets under OG < 1 and its "
+              "correction with the tracked optical gains, and the chromatic NCPA estimated from the per-band "
+              "reconstructions; science-path residual with raw offsets, OG-corrected offsets, the true NCPA removed.")
+def report_rows(h: dict) -> list[tuple[str, object, str]]:
+    """The headline as the report's table."""
+    err, sr, est = h["science_static_error_nm"], h["strehl_k"], h["chromatic_ncpa_estimate_error_nm"]
+    og, tr = h["optical_gain_true_mean"], h["optical_gain_tracked_mean"]
+    return [
+        ("NCPA: achromatic / chromatic part", f"{h['ncpa_achromatic_rms_nm']:.1f} / {h['ncpa_chromatic_rms_nm']:.1f}", "nm rms"),
+        ("r0 true / tracked", f"{100 * h['r0_m']:.2f} / {100 * h['r0_tracked_m']:.2f}", "cm"),
+        ("optical gains true, " + " / ".join(og), " / ".join(f"{v:.3f}" for v in og.values()), ""),
+        ("optical gains tracked, " + " / ".join(tr), " / ".join(f"{v:.3f}" for v in tr.values()), ""),
+        ("raw offsets over-applied by (measured / 1/OG)",
+         f"{h['over_application_measured']:.3f} / {h['over_application_predicted_1_over_og']:.3f}", "×"),
+        ("science-path static error, no offsets", err["no_offsets"], "nm rms"),
+        ("science-path static error, raw offsets", err["raw_offsets"], "nm rms"),
+        ("science-path static error, offsets / tracked OG", err["og_offsets_tracked"], "nm rms"),
+        ("science-path static error, offsets / true OG", err["og_offsets_true"], "nm rms"),
+        ("K-band Strehl: no NCPA / raw / tracked-OG offsets",
+         f"{sr['no_ncpa']:.4f} / {sr['raw_offsets']:.4f} / {sr['og_offsets_tracked']:.4f}", ""),
+        ("chromatic NCPA estimate error: no OG / tracked OG / true OG",
+         f"{est['no_og']:.2f} / {est['tracked_og']:.2f} / {est['true_og']:.2f}", "nm rms"),
+        ("residual screens", h["n_screens"], ""),
+    ]
+
+
+@goal("ncpa/over_applied", study="ncpa", source="issue #10, item 5 ('show the over-application'; a sign, no number)",
+      text="Show the over-application of the offsets under OG < 1 ('NCPA correction is over-applied').",
+      rule="met: every band's true optical gain < 1 and the raw offsets' correction is over-applied (measured "
+           "factor > 1); otherwise not met")
+def _over_applied(headlines: dict[str, dict]) -> Verdict:
+    h = headlines["ncpa"]
+    og = max(h["optical_gain_true_mean"].values())
+    factor = h["over_application_measured"]
+    return Verdict("met" if og < 1.0 and factor > 1.0 else "not met",
+                   numbers={"largest_true_og": og, "over_application_measured": factor,
+                            "predicted_1_over_og": h["over_application_predicted_1_over_og"]})
+
+
+@goal("ncpa/og_corrected", study="ncpa", source="issue #10, item 5 ('its correction with the tracked optical gains')",
+      text="... and its correction with the tracked optical gains.",
+      rule="met: offsets scaled by the tracked optical gains leave a smaller science-path static error than the raw "
+           "offsets; otherwise not met")
+def _og_corrected(headlines: dict[str, dict]) -> Verdict:
+    err = headlines["ncpa"]["science_static_error_nm"]
+    return Verdict("met" if err["og_offsets_tracked"] < err["raw_offsets"] else "not met",
+                   numbers={"raw_offsets_nm": err["raw_offsets"], "og_offsets_tracked_nm": err["og_offsets_tracked"]})

@@ -41,6 +41,7 @@ from ..spectral.bands import get_band
 from ..wfs.pyramid import Pyramid, PyramidSignal
 from . import register
 from ..io import save_dataset
+from .goals import beyond
 from .products import write_products
 from .pwfs_response import BandedPyramid, modal_noise, signal_jacobian
 
@@ -317,3 +318,30 @@ def pupil_dispersion(out: str | Path, *, size: str = "full", progress=None) -> d
         {d: f"{name}_{d}" for d in ds.dims}) for name, ds in parts.items()], combine_attrs="drop")
     head = headline(parts["glass"], parts["registration"], parts["superresolution"])
     return write_products(out, merged, head, _figure(parts["glass"], parts["registration"], parts["superresolution"]))
+
+
+# --------------------------------------------------------------------------- in the reproduction report
+@beyond("pupil_dispersion", title="Pyramid glass, dispersed pupils, registration and chromatic super-resolution",
+        issue="Items 3 and 3b (paper Sec. 2 'reduced pupil constraints', Sec. 7.4): the high-order sensitivity loss of "
+              "a single-band detector smearing the dispersed pupils and of an MKID separating them per band; "
+              "sensitivity vs mis-registration 0–0.5 px with and without oversampling; joint reconstruction of all "
+              "bands on a finer grid (super-resolution). No goal: measurements (a negative result is acceptable).")
+def report_rows(h: dict) -> list[tuple[str, object, str]]:
+    """The headline as the report's table (high order = the top third of the radial orders)."""
+    g, spread = h["glass_high_order_relative_sensitivity"], h["pupil_spread_px"]
+    reg = h["registration_high_order_relative_sensitivity_at_0.5px"]
+    rows: list[tuple[str, object, str]] = [(f"{name}: pupil-image spread over Z–H", spread[name], "px") for name in g if name != "achromatic"]
+    rows += [(f"{name}: high-order sensitivity, single-band detector / MKID",
+              f"{v['single']:.4f} / {v['mkid']:.4f}", "× achromatic") for name, v in g.items() if name != "achromatic"]
+    rows += [
+        ("0.5 px mis-registration, slopes: nominal pixels / 2× oversampled",
+         f"{reg['slopes_oversampling1']:.3f} / {reg['slopes_oversampling2']:.3f}", "× registered"),
+        ("0.5 px mis-registration, intensities: nominal pixels / 2× oversampled",
+         f"{reg['intensities_oversampling1']:.3f} / {reg['intensities_oversampling2']:.3f}", "× registered"),
+        ("super-resolution (N-SF11): pupil-image shift Z to H", h["superresolution_image_shift_Z_to_H_px"], "px"),
+        ("super-resolution: joint Z+Y+J+H sensitivity above the pixel Nyquist",
+         h["superresolution_joint_sensitivity_above_nyquist_glass_over_achromatic"], "× achromatic"),
+        ("super-resolution: the same at 0.9 of the pixel Nyquist",
+         h["superresolution_joint_sensitivity_0.9_nyquist_glass_over_achromatic"], "× achromatic"),
+    ]
+    return rows

@@ -26,6 +26,8 @@ from ..wfs.mkid import IdealDetector
 from ..wfs.pyramid import Pyramid
 from ..wfs.sensor import PolychromaticPWFS, spectral_sampling
 from . import register
+from .claims import Verdict
+from .goals import beyond, goal
 from .products import run_study
 
 __all__ = ["keck_phasing_sensor", "analyse_segment_phasing", "segment_phasing"]
@@ -186,3 +188,58 @@ def segment_phasing(out: str | Path, *, size: str = "full", progress=None) -> di
         return analyse_segment_phasing(cfg, n_pistons=n_p, n_trials=n_t, n_multi=n_m)
 
     return run_study(out, "segment_phasing", analyse, plot_segment_phasing, progress)
+
+
+# --------------------------------------------------------------------------- in the reproduction report
+@beyond("segment_phasing", title="Segment phasing beyond ±lambda/2 on the Keck pupil",
+        issue="Item 6 (paper Sec. 2): the single-band PWFS's piston ambiguity, and a multi-wavelength (likelihood) "
+              "estimator on the per-band signals that extends the capture range; estimated vs true piston from 0 to "
+              "±3 µm for H alone and for Z+Y+J+H.")
+def report_rows(h: dict) -> list[tuple[str, object, str]]:
+    """The headline as the report's table."""
+    cap, win, err = h["capture_half_range_um"], h["window_um"], h["small_piston_rms_error_nm"]
+    multi = h["several_segments_max_error_nm"]
+    return [
+        ("star", f"{h['spectral_type']} {h['band']} = {h['magnitude']:g}, one frame at {h['frame_rate_hz']:g} Hz", ""),
+        ("capture half-range, H alone", cap["H"], "µm"),
+        ("capture half-range, Z+Y+J+H", cap["ZYJH"], "µm"),
+        ("estimator window (half the first alias), H / Z+Y+J+H", f"{win['H']:.3f} / {win['ZYJH']:.3f}", "µm"),
+        ("rms error at |p| ≤ 0.3 µm with photon noise, H alone", err["H"], "nm"),
+        ("rms error at |p| ≤ 0.3 µm with photon noise, Z+Y+J+H", err["ZYJH"], "nm"),
+        ("photon-noise trials per piston", h["n_trials"], ""),
+        (f"segments {', '.join(map(str, h['several_segments']))} together: max error, separable / refined",
+         f"{multi['separable']:.3g} / {multi['refined']:.3g}", "nm"),
+    ]
+
+
+@goal("segment_phasing/capture_2um", study="segment_phasing", source="issue #10, item 6 (goal)",
+      text="Unambiguous capture over at least ±2 µm with the four bands.",
+      rule="met: every scanned piston within ±2 µm recovered by the Z+Y+J+H estimator (within the study's 50 nm "
+           "tolerance): capture half-range ≥ 2 µm; otherwise not met")
+def _capture(headlines: dict[str, dict]) -> Verdict:
+    cap = headlines["segment_phasing"]["capture_half_range_um"]["ZYJH"]
+    return Verdict("met" if cap >= 2.0 else "not met", numbers={"capture_half_range_ZYJH_um": cap})
+
+
+@goal("segment_phasing/small_pistons", study="segment_phasing", source="issue #10, item 6 (goal)",
+      text="The error at small pistons no worse than H alone.",
+      rule="met: rms error with photon noise at |p| ≤ 0.3 µm, Z+Y+J+H ≤ H alone; otherwise not met")
+def _small(headlines: dict[str, dict]) -> Verdict:
+    err = headlines["segment_phasing"]["small_piston_rms_error_nm"]
+    return Verdict("met" if err["ZYJH"] <= err["H"] else "not met",
+                   numbers={"rms_error_ZYJH_nm": err["ZYJH"], "rms_error_H_nm": err["H"]})
+
+
+@goal("segment_phasing/single_band_wraps", study="segment_phasing", source="issue #10, Tests",
+      text="One band's piston estimate wraps at ±lambda/2, and the multi-band estimate does not within its stated range.",
+      rule="met: H alone captures ±lambda_H/2 = 0.822 µm (H-band centre 1644 nm) to within 0.1 µm (the ci scan "
+           "step), and Z+Y+J+H capture its whole stated window (half-range ≥ window − 0.1 µm); otherwise not met")
+def _wraps(headlines: dict[str, dict]) -> Verdict:
+    from ..spectral.bands import get_band
+
+    h = headlines["segment_phasing"]
+    half = get_band("H").centre_m / 2 * 1e6
+    cap, win = h["capture_half_range_um"], h["window_um"]
+    ok = abs(cap["H"] - half) <= 0.1 and cap["ZYJH"] >= win["ZYJH"] - 0.1
+    return Verdict("met" if ok else "not met", numbers={"capture_half_range_H_um": cap["H"], "lambda_H_over_2_um": half,
+                                                        "capture_half_range_ZYJH_um": cap["ZYJH"], "window_ZYJH_um": win["ZYJH"]})

@@ -46,6 +46,8 @@ from ..spectral.photometry import photon_rate, subwavelength_weights
 from ..wfs.mkid import MKIDArray
 from ..wfs.pyramid import Pyramid, PyramidSignal
 from . import register
+from .claims import Verdict
+from .goals import beyond, goal
 from .products import run_study
 
 __all__ = [
@@ -342,3 +344,39 @@ def plot_star_colour(ds: xr.Dataset):
 def star_colour(out: str | Path, *, size: str = "full", progress=None) -> dict:
     """Star-colour bias study: writes results.nc, figure.png and headline.json into ``out``."""
     return run_study(out, "star_colour", lambda: analyse_star_colour(_system(size), per_band=2 if size == "ci" else 4), plot_star_colour, progress)
+
+
+# --------------------------------------------------------------------------- in the reproduction report
+@beyond("star_colour", title="Star-colour bias of a single-band PWFS, removed by per-band calibration",
+        issue="Item 4 (paper Sec. 2): a broadband single-band sensor calibrated on one spectral type observing "
+              "another (A0V to M5V): the modal gain error; then show that the polychromatic sensor's per-band "
+              "calibration removes it.")
+def report_rows(h: dict) -> list[tuple[str, object, str]]:
+    """The headline as the report's table."""
+    lam = h["effective_wavelength_nm"]
+    cal, obs = h["calibration_type"], h["observed_type"]
+    return [
+        ("calibrated on / observing", f"{cal} / {obs}", ""),
+        ("photon-weighted wavelength", f"{lam[cal]:.0f} / {lam[obs]:.0f}", "nm"),
+        ("broadband sensor: modal gain error, high order", 100 * h["broadband_gain_error_high_order"], "%"),
+        ("broadband sensor: power-law expectation, high order", 100 * h["broadband_gain_error_predicted_high_order"], "%"),
+        ("broadband sensor: modal gain error, low order", 100 * h["broadband_gain_error_low_order"], "%"),
+        ("broadband sensor: largest |error| over the modes", 100 * h["broadband_gain_error_max_abs"], "%"),
+        ("per-band calibration: error, high order", 100 * h["polychromatic_gain_error_high_order"], "%"),
+        ("per-band calibration: largest |error| over the modes", 100 * h["polychromatic_gain_error_max_abs"], "%"),
+        ("per-band, through the MEC MKID's band assignment: largest |error|",
+         100 * h["mkid_polychromatic_gain_error_max_abs"], "%"),
+        ("modes (high order) / wavelengths per band", f"{h['n_modes']} ({h['high_order_modes']}) / {h['wavelengths_per_band']}", ""),
+    ]
+
+
+@goal("star_colour/per_band_removes", study="star_colour",
+      source="issue #10, item 4 ('removes it'; reading it as a tenfold reduction is our decision, docs/star-colour.md)",
+      text="Show that the polychromatic sensor's per-band calibration removes the star-colour gain error.",
+      rule="met: the per-band calibration's largest modal gain error (over every mode) is below a tenth of the "
+           "broadband sensor's; otherwise not met")
+def _removes(headlines: dict[str, dict]) -> Verdict:
+    h = headlines["star_colour"]
+    poly, broad = h["polychromatic_gain_error_max_abs"], h["broadband_gain_error_max_abs"]
+    return Verdict("met" if poly < 0.1 * broad else "not met",
+                   numbers={"per_band_max_abs_error": poly, "broadband_max_abs_error": broad, "reduction": broad / poly if poly else None})
