@@ -115,8 +115,8 @@ def check_only(only, paper_only: bool = False) -> tuple[str, ...] | None:
         raise ValueError(f"only: give at least one study (allowed: {', '.join(allowed)})")
     beyond = [n for n in names if n in BEYOND]
     if paper_only and beyond:
-        raise ValueError(f"only: {', '.join(map(repr, beyond))} beyond the paper, not with paper_only "
-                         f"(allowed: {', '.join(allowed)})")
+        raise ValueError(f"only: {', '.join(map(repr, beyond))} {'is' if len(beyond) == 1 else 'are'} beyond the paper, "
+                         f"not with paper_only (allowed: {', '.join(allowed)})")
     unknown = [n for n in names if n not in allowed]
     if unknown:
         raise ValueError(f"only: unknown study {', '.join(map(repr, unknown))} (allowed: {', '.join(allowed)})")

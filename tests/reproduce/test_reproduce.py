@@ -392,7 +392,7 @@ def test_a_headline_table_that_raises_is_a_note_not_a_crash(tmp_path, fake, clie
 
 def test_only_and_paper_only_refuse_a_study_beyond(tmp_path):
     assert rep.check_only("adc_feedback,dispersion") == ("adc_feedback", "dispersion")
-    with pytest.raises(ValueError, match=r"^only: 'adc_feedback' beyond the paper, not with paper_only"):
+    with pytest.raises(ValueError, match=r"^only: 'adc_feedback' is beyond the paper, not with paper_only"):
         rep.check_only("adc_feedback,dispersion", paper_only=True)
 
 
@@ -400,7 +400,7 @@ def test_cli_paper_only_with_a_study_beyond_is_one_line(tmp_path, cli):
     r = cli.invoke(app, ["reproduce", "--out", str(tmp_path / "o"), "--paper-only", "--only", "ncpa"])
     assert r.exit_code == 2, r.output
     lines = [line for line in r.stderr.splitlines() if line.strip()]
-    assert len(lines) == 1 and lines[0].startswith("error: --only: 'ncpa' beyond the paper, not with --paper-only"), lines
+    assert len(lines) == 1 and lines[0].startswith("error: --only: 'ncpa' is beyond the paper, not with --paper-only"), lines
     assert not (tmp_path / "o").exists()
 
 
