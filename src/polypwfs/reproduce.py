@@ -69,7 +69,7 @@ BEYOND: tuple[str, ...] = (
     "adc_feedback",  # two closed loops with photon noise (10 s and 2 s at full size)
     "pupil_dispersion",  # responses of 4 glasses, 24 registrations, super-resolution
 )
-"""The studies beyond the paper (issue #10), run after the paper's, cheapest first
+"""The studies beyond the paper (issue #10), run after the paper's, roughly cheapest first
 (``docs/reproduce.md`` has their cost at each size); ``paper_only`` skips them."""
 
 CLAIM_TITLES: dict[str, tuple[str, tuple[str, ...]]] = {

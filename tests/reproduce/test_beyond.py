@@ -132,7 +132,7 @@ def test_overall_status_of_a_study():
 def test_report_table_of_each_study_from_its_committed_headline(name):
     """Every row has a label, a number or a string, and a unit; the goals of the study are the
     issue's (none for the two measurement studies)."""
-    candidates = [RESULTS / f"{name}-full" / "headline.json", RESULTS / name / "headline.json"]
+    candidates = [RESULTS / f"{name}{suffix}" / "headline.json" for suffix in ("-full", "", "-ci")]
     path = next((p for p in candidates if p.exists()), None)
     if path is None:
         pytest.skip(f"no committed headline for {name}")
