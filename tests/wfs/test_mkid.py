@@ -405,3 +405,71 @@ def test_sparse_poisson_draw_of_unlit_cells_is_poisson():
     assert abs(cov) < 4 * np.sqrt(1.5 * 0.3 / n)  # independent cells
     # P(0) = exp(-m) for the largest cell: 0.2231 (binomial standard error 0.0021)
     assert (draws[:, 1, 0] == 0).mean() == pytest.approx(np.exp(-1.5), abs=0.01)
+
+
+def _poisson_consistent(draws: np.ndarray, mu: float) -> bool:
+    """Mean, variance and tail of ``draws`` against scipy.stats.poisson(mu), at 5 sigma.
+
+    Standard errors: sqrt(mu / n) for the mean, sqrt((mu + 2 mu^2) / n) for the variance
+    (fourth central moment mu + 3 mu^2), and the binomial sqrt(p (1 - p) / n) for the tail
+    probabilities P(X >= k) at the 90th, 99th and 99.9th percentiles (scipy's ppf)."""
+    from scipy import stats
+
+    n = draws.size
+    ok = abs(draws.mean() - mu) <= 5 * np.sqrt(mu / n)
+    ok &= abs(draws.var() - mu) <= 5 * np.sqrt((mu + 2 * mu**2) / n)
+    for q in (0.9, 0.99, 0.999):
+        k = stats.poisson.ppf(q, mu)
+        p = stats.poisson.sf(k - 1, mu)  # P(X >= k)
+        ok &= abs((draws >= k).mean() - p) <= 5 * np.sqrt(p * (1 - p) / n) + 1e-12
+    return bool(ok)
+
+
+@pytest.mark.parametrize("mu", [0.03, 0.8, 1.99, 2.01, 7.0, 300.0])
+def test_poisson_counts_match_scipy_poisson_at_low_and_high_means(mu):
+    # poisson_counts draws by inversion up to SMALL_MEAN_MAX = 2 and with numpy's sampler above
+    # (both sides of the switch are tested); mixed arrays take both paths in one call
+    from polypwfs.wfs.mkid import poisson_counts
+
+    rng = np.random.default_rng(21)
+    n = 400_000
+    draws = poisson_counts(np.full((4, n // 4), mu), rng)
+    assert draws.dtype == np.int64 and draws.shape == (4, n // 4)
+    assert _poisson_consistent(draws.ravel(), mu)
+    mixed = poisson_counts(np.tile([mu, 0.0, 50.0], n // 3), rng)
+    assert _poisson_consistent(mixed[0::3], mu) and mixed[1::3].max() == 0
+    assert _poisson_consistent(mixed[2::3], 50.0)
+
+
+@pytest.mark.parametrize("mu", [0.8, 1.99, 7.0])
+def test_poisson_check_rejects_wrong_models(mu):
+    # the check above has the power to see a wrong model: a rounded normal (the normal
+    # approximation), a 2% bias of the mean, and an over-dispersed (negative binomial) draw
+    rng = np.random.default_rng(22)
+    n = 400_000
+    normal = np.maximum(np.rint(rng.normal(mu, np.sqrt(mu), n)), 0)
+    assert not _poisson_consistent(normal, mu)
+    assert not _poisson_consistent(rng.poisson(1.02 * mu, n), mu)
+    r = 20.0  # negative binomial with mean mu and variance mu (1 + mu / r)
+    assert not _poisson_consistent(rng.negative_binomial(r, r / (r + mu), n), mu)
+    assert _poisson_consistent(rng.poisson(mu, n), mu)
+
+
+def test_frame_counts_are_poisson_about_the_expected_frame():
+    # MKIDArray.frame draws each (band, pixel) independently about expected_frame: the mean
+    # over frames converges to it and the variance equals the mean (Poisson) per band
+    rng = np.random.default_rng(23)
+    bands = resolve_bands(["J", "H"])
+    wl = np.array([b.centre_m for b in bands])
+    det = MKIDArray(bands, wl, (6, 6), dead_time=0.0, pile_up_window=0.0, dark_rate=0.0, max_count_rate=None)
+    intensity = np.zeros((2, 6, 6))
+    intensity[:, :3] = rng.uniform(0.5, 1.5, (2, 3, 6))
+    rates = np.array([2e3, 3e4])  # about 0.6 and 9 counts per pixel: both samplers
+    mean = det.expected_frame(intensity, rates, 1e-3)
+    n = 20000
+    draws = np.array([det.frame(intensity, rates, 1e-3, rng) for _ in range(n)])
+    lit = mean > 0
+    err = np.abs(draws.mean(0) - mean)[lit] / np.sqrt(mean[lit] / n)
+    assert err.max() < 5 and np.all(draws[:, ~lit] == 0)
+    pooled = ((draws - mean) ** 2).mean(0)[lit] / mean[lit]  # variance / mean, 1 for Poisson
+    assert abs(pooled.mean() - 1) < 5 * np.sqrt(2 / (n * lit.sum()))

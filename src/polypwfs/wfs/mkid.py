@@ -43,6 +43,7 @@ from ..spectral.bands import DEFAULT_LAMBDA0_M
 from .photons import BeamMap, PhotonList
 
 __all__ = [
+    "poisson_counts",
     "H_C",
     "CountRateWarning",
     "DetectorPreset",
@@ -739,10 +740,10 @@ class MKIDArray(_Detector):
         lit, lit_mean, unlit, unlit_mean = self._mean_counts_split(intensity, rates, exposure)
         n = self.n_band + 1 if out_of_band else self.n_band
         counts = np.zeros((n, self.n_pixels), np.int64)
-        drawn = rng.poisson(lit_mean[:n])
-        for plane, values in zip(counts, drawn):
-            plane[lit] = values
-        counts[:, unlit] = _sparse_poisson(unlit_mean[:n], rng)
+        counts[:, np.flatnonzero(lit)] = poisson_counts(lit_mean[:n], rng)
+        cells = _sparse_poisson_cells(unlit_mean[:n], rng)  # almost always none
+        if cells.size:
+            np.add.at(counts, (cells // unlit.size, unlit[cells % unlit.size]), 1)
         return counts.reshape((n,) + self.shape)
 
     # -------------------------------------------------------------------- event mode
@@ -847,8 +848,72 @@ class MKIDArray(_Detector):
         return head
 
 
-def _sparse_poisson(mean: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """Independent Poisson counts about ``mean`` (any shape) when almost all of them are 0.
+SMALL_MEAN_MAX = 2.0
+"""Means up to which :func:`poisson_counts` draws by inversion (numpy's sampler above)."""
+
+_POISSON_BLOCK = 8192  # cells per block of the inversion sampler (its passes stay in cache)
+
+
+def poisson_counts(mean: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Independent Poisson counts about ``mean`` (any shape, >= 0), exact at every mean.
+
+    Means up to :data:`SMALL_MEAN_MAX` (an MKID frame: about one count per band and pixel) are
+    drawn by inversion of the cumulative distribution, ``X = #{k >= 0: F(k) < U}`` with one
+    uniform ``U`` per cell and ``F(k) = sum_{j<=k} e^-mu mu^j / j!`` built term by term over
+    the whole array (the few cells still above ``F`` after five terms continue alone). It is
+    exact up to the float64 rounding of ``F`` (~1e-16) and about twice as fast as numpy's
+    multiplication sampler at these means; larger means use ``rng.poisson`` (transformed
+    rejection, exact). The draws differ from ``rng.poisson``'s for the same seed (the same
+    distribution). Guarded by ``tests/wfs/test_mkid.py`` against ``scipy.stats.poisson``.
+
+    Returns
+    -------
+    ndarray of int64, shape of ``mean``
+    """
+    mean = np.asarray(mean, dtype=float)
+    small = mean <= SMALL_MEAN_MAX
+    if not small.any():
+        return rng.poisson(mean)
+    flat, out = np.ascontiguousarray(mean).reshape(-1), np.empty(mean.size, np.int64)
+    if small.all():
+        for i in range(0, flat.size, _POISSON_BLOCK):  # cache-sized blocks: several passes each
+            out[i : i + _POISSON_BLOCK] = _poisson_inversion(flat[i : i + _POISSON_BLOCK], rng)
+        return out.reshape(mean.shape)
+    low, high = np.flatnonzero(small.ravel()), np.flatnonzero(~small.ravel())
+    out[low] = poisson_counts(flat[low], rng)
+    out[high] = rng.poisson(flat[high])
+    return out.reshape(mean.shape)
+
+
+def _poisson_inversion(mean: np.ndarray, rng: np.random.Generator, full_terms: int = 5) -> np.ndarray:
+    """Poisson counts by inversion for small means (:func:`poisson_counts`)."""
+    u = rng.random(mean.shape)
+    p = np.exp(-mean)  # Pois(0)
+    cdf = p.copy()
+    k = (u > cdf).astype(np.int64)
+    for j in range(1, full_terms):  # whole-array terms: almost every cell is done after them
+        p *= mean
+        p *= 1.0 / j
+        cdf += p
+        k += u > cdf
+    idx = np.flatnonzero(u > cdf)
+    if idx.size:
+        kf = k.reshape(-1)
+        lu, lm, lp, lc = u.reshape(-1)[idx], mean.reshape(-1)[idx], p.reshape(-1)[idx], cdf.reshape(-1)[idx]
+        j = full_terms
+        while idx.size and j < 200:  # Pois(200; 2) ~ 1e-300: beyond, F is 1 to round-off
+            lp *= lm / j
+            lc += lp
+            more = lu > lc
+            idx, lu, lm, lp, lc = idx[more], lu[more], lm[more], lp[more], lc[more]
+            kf[idx] += 1
+            j += 1
+    return k
+
+
+def _sparse_poisson_cells(mean: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Flat indices into ``mean`` of the events of independent Poisson counts about ``mean``
+    (one index per event, repeated for a cell with several), for almost-all-zero counts.
 
     The total ``K ~ Poisson(sum mean)`` is drawn once and its ``K`` events are put into cells
     with probabilities ``mean / sum mean``. This is the same distribution as one Poisson draw
@@ -856,14 +921,19 @@ def _sparse_poisson(mean: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     probabilities proportional to their means), at the cost of one draw: for the unlit pixels of
     a frame (dark counts, ~1e-5 per pixel and frame) K is almost always 0.
     """
-    out = np.zeros(mean.shape, np.int64)
     total = float(mean.sum())
     if total > 0:
         k = int(rng.poisson(total))
         if k:
-            cells = rng.choice(mean.size, size=k, p=(mean / total).ravel())
-            out += np.bincount(cells, minlength=mean.size).reshape(mean.shape)
-    return out
+            return rng.choice(mean.size, size=k, p=(mean / total).ravel())
+    return np.zeros(0, np.int64)
+
+
+def _sparse_poisson(mean: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Independent Poisson counts about ``mean`` (any shape) when almost all of them are 0
+    (:func:`_sparse_poisson_cells`, counted per cell)."""
+    cells = _sparse_poisson_cells(mean, rng)
+    return np.bincount(cells, minlength=mean.size).reshape(mean.shape).astype(np.int64)
 
 
 def _triggers(key: np.ndarray, tau: float) -> np.ndarray:

@@ -468,22 +468,27 @@ class Pyramid:
         whole = np.round(shift)
         frac = (shift - whole) * du  # (2, n_items) [lambda/D]
         self._tilt_x = np.exp(2j * np.pi * frac[0][:, None] * x[None, :]).astype(self._complex)  # (n_items, n_res)
-        self._tilt_y = (np.exp(2j * np.pi * frac[1][:, None] * x[None, :]) * tilt_y[None, :]).astype(self._complex)
+        tilt_y_frac = np.exp(2j * np.pi * frac[1][:, None] * x[None, :]) * tilt_y[None, :]  # (n_items, n_res)
+        self._tilt_y = tilt_y_frac.astype(self._complex)
         w = scale / np.sqrt(self.modulation_counts[lam_index])  # each point carries 1/n_k of the light
         mask_x, mask_y = pyramid_mask_factors(
             u, whole * du, c, centring + 2 * np.pi * u * half_sample, w, inside[lam_index]
         )
-        # The full 2-D masks save one pass over each block; above a memory budget the separable
-        # factors are kept instead and multiplied in turn (identical results).
+        # The mask is separable, m_k = my_k(u_y) mx_k(u_x), and mx_k is the same for every point
+        # of a row group (one wavelength, one x position). As mx_k depends on u_x only, it
+        # commutes with the column transforms (along y): it is applied with the y tilt before
+        # them, as one table tilt_y_k(y) mx_k(u_x) per point (a plain product, no broadcast over
+        # a stride-0 axis), and my_k (one row per point) after them. Above a memory budget the
+        # table is not kept: mx is applied to the row group's transform, then the y tilt.
         n_items = lam_index.size
-        if n_items * m * m * np.dtype(self._complex).itemsize <= MASK_MEMORY_BUDGET:
-            # stored transposed, [point, u_x, u_y]: the column pass writes the focal plane so
-            self._masks = (mask_x[:, :, None] * mask_y[:, None, :]).astype(self._complex)
-            self._mask_x = self._mask_y = None
+        self._mask_y = mask_y.astype(self._complex)  # (n_items, M) [point, u_y]
+        if n_items * x.size * m * np.dtype(self._complex).itemsize <= MASK_MEMORY_BUDGET:
+            # [point, y, u_x]
+            self._tilt_mask = (tilt_y_frac[:, :, None] * mask_x[:, None, :]).astype(self._complex)
+            self._mask_x = None
         else:
-            self._masks = None
+            self._tilt_mask = None
             self._mask_x = mask_x.astype(self._complex)
-            self._mask_y = mask_y.astype(self._complex)
         self.modulation_angles = theta
 
     # ------------------------------------------------------------------ properties
@@ -578,7 +583,6 @@ class Pyramid:
                 "acc": np.empty((nt, n_batch, self.n_wavelengths, m, 2 * m), self._real),
                 "out": np.empty((n_batch, self.n_wavelengths) + self.detector_shape, self._real),
                 "phase": np.empty((nt, n_res, n_res), self._real),
-                "tmp": np.empty((nt, m, 2 * m), self._real),
             }
             if len(self._workspaces) > 4:
                 self._workspaces.clear()
@@ -665,28 +669,37 @@ class Pyramid:
         kernels = [{k: self._kernel(t, k) for k in {e - s for _, _, s, e, _ in plan[t]}} for t in range(self._n_threads)]
 
         def inverse(t: int, _items) -> None:
-            mine, tmp = acc[t], ws["tmp"][t]
+            mine = acc[t]
             for b, lam, s, e, first in plan[t]:
                 kern = kernels[t][e - s]
                 # forward: tilt by the fractional PSF shift, pruned zero-padded DFT (rows, then
                 # the M focal columns); the zero padding of the inputs is never overwritten
                 np.multiply(fields[b, lam], self._tilt_x[s], out=kern.rows_in[0, :, :n_res])
                 kern.rows()  # shared by the points of the row group
-                np.multiply(kern.rows_out[:, :, :m], self._tilt_y[s:e, :, None], out=kern.cols_in[:, :n_res, :])
+                if self._tilt_mask is not None:
+                    np.multiply(kern.rows_out[:, :, :m], self._tilt_mask[s:e], out=kern.cols_in[:, :n_res, :])
+                else:
+                    np.multiply(kern.rows_out[0, :, :m], self._mask_x[s], out=kern.rows_out[0, :, :m])
+                    np.multiply(kern.rows_out[:, :, :m], self._tilt_y[s:e, :, None], out=kern.cols_in[:, :n_res, :])
                 kern.cols()  # writes the focal plane transposed, [point, u_x, u_y]
-                # pyramid (shifted by whole samples), stop, normalisation; back to the detector
-                if self._masks is not None:
-                    np.multiply(kern.cols_out_t[:, :, :m], self._masks[s:e], out=kern.focal)
-                else:
-                    np.multiply(kern.cols_out_t[:, :, :m], self._mask_x[s:e, :, None], out=kern.focal)
-                    kern.focal *= self._mask_y[s:e, None, :]
+                # the rest of the pyramid mask (shifted by whole samples) and of the field stop;
+                # back to the detector
+                np.multiply(kern.cols_out_t[:, :, :m], self._mask_y[s:e, None, :], out=kern.focal)
                 kern.inverse()
+                # |.|^2 in place on the interleaved (re, im) floats, summed over the points
                 v = kern.focal.view(self._real)
-                if first:
-                    np.einsum("kij,kij->ij", v, v, out=mine[b, lam])
+                np.square(v, out=v)
+                target = mine[b, lam]
+                if first and len(v) > 1:
+                    np.add(v[0], v[1], out=target)
+                    rest = v[2:]
+                elif first:
+                    np.copyto(target, v[0])
+                    rest = v[1:]
                 else:
-                    np.einsum("kij,kij->ij", v, v, out=tmp)
-                    mine[b, lam] += tmp
+                    rest = v
+                for plane in rest:
+                    target += plane
 
         if self._pool is None:
             inverse(0, None)
