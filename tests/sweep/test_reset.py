@@ -61,3 +61,37 @@ def test_reset_refuses_fields_that_need_a_rebuild(noise_free):
     # the default sampling puts 3 wavelengths in H (wider than 15% of its centre): a rebuild
     default = noise_free.config.updated(**{"pyramid.wavelengths_per_band": None})
     assert needs_rebuild("source.spectral_type", default)
+
+
+def test_reset_reuses_the_drawn_turbulence_bit_for_bit(noise_free):
+    """A reset that keeps the turbulence seed starts from a copy of the kept draw (r0 scales the
+    screens on output): the loop equals one on a system built at that seed and r0, and a run in
+    between does not alter the kept draw."""
+    system = noise_free
+    r0 = system.config.atmosphere.r0
+    system.reset(**{"source.magnitude": None, "source.spectral_type": "G2V", "seed": 5, "atmosphere.r0": 0.16})
+    a = run(system).telemetry["residual_rms_nm"].values
+    system.reset(**{"atmosphere.r0": r0})  # same seed: the copy
+    b = run(system).telemetry["residual_rms_nm"].values
+    fresh = run(build(system.config, n_threads=1)).telemetry["residual_rms_nm"].values  # drawn anew
+    np.testing.assert_array_equal(b, fresh)
+    system.reset(**{"atmosphere.r0": 0.16})
+    np.testing.assert_array_equal(run(system).telemetry["residual_rms_nm"].values, a)
+    assert a.mean() < b.mean()  # and r0 did change: better seeing, smaller residual
+
+
+def test_atmosphere_copy_evolves_identically_and_independently():
+    from polypwfs.atmosphere.profiles import maunakea_profile
+    from polypwfs.atmosphere.screens import Atmosphere
+
+    atm = Atmosphere(maunakea_profile(), 0.1, 25.0, 24, 0.1, np.random.default_rng(3))
+    twin = atm.copy()
+    assert twin.screens[0]._op is atm.screens[0]._op  # the read-only operator is shared
+    for _ in range(5):
+        atm.advance(0.02)
+    first = atm.opd()
+    for _ in range(5):
+        twin.advance(0.02)
+    np.testing.assert_array_equal(twin.opd(), first)  # same draws, unaffected by atm's moves
+    atm.advance(0.02)
+    assert not np.array_equal(atm.opd(), twin.opd())

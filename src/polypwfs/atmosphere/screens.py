@@ -42,6 +42,7 @@ References
 
 from __future__ import annotations
 
+import copy as _copy
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import TYPE_CHECKING, Sequence
@@ -549,6 +550,13 @@ class Atmosphere:
             rng=rng,
             dtype=dtype,
         )
+
+    def copy(self) -> "Atmosphere":
+        """An independent copy in the same state: buffers, sub-pixel offsets, time and random
+        generators, so that advancing the copy gives bit for bit what advancing this one would.
+        The extrusion operators (read-only, cached per grid) are shared, not copied."""
+        memo = {id(screen._op): screen._op for screen in self.screens}
+        return _copy.deepcopy(self, memo)
 
     @property
     def r0(self) -> float:

@@ -38,7 +38,6 @@ from __future__ import annotations
 
 import numpy as np
 from scipy.linalg import solve_discrete_lyapunov
-from scipy.signal import welch
 
 __all__ = [
     "stability_limit",
@@ -350,6 +349,8 @@ def temporal_psd(
     if x.ndim == 1:
         x = x[:, None]
     n = nperseg or min(x.shape[0], 256)
+    from scipy.signal import welch  # here: importing scipy.signal costs 0.4-2 s, paid by every loop otherwise
+
     freq, psd = welch(x, fs=frame_rate, nperseg=n, axis=0, detrend="constant", scaling="density")
     return freq, psd
 

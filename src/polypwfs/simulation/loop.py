@@ -121,6 +121,8 @@ class AOSystem:
     dispersion: AtmosphericDispersion | None = None  # residual dispersion on the sensing path (config.adc)
     lut: xr.Dataset | None = None  # OG look-up table, built on first use (optical_gain_lut)
     psf_gains: object | None = None  # PSFGains on the sensing wavelengths, built on first use
+    # the atmosphere as drawn by the last reset, before any frame: (what it was drawn from, a copy)
+    _fresh_atmosphere: tuple | None = field(default=None, repr=False, compare=False)
 
     def reset(self, **changes) -> None:
         """Restart the loop from the same turbulence and noise: a fresh atmosphere from the
@@ -161,9 +163,7 @@ class AOSystem:
                 _source_rates(cfg, old.sampling.bands, self.pupil), old.exposure,
                 signal=cfg.pyramid.signal, photon_noise=_photon_noise(cfg),
             )
-        self.atmosphere = Atmosphere.from_config(
-            cfg.atmosphere, cfg.telescope, np.random.default_rng(self.seeds["atmosphere"])
-        )
+        self.atmosphere = self._initial_atmosphere()
         self.rng = np.random.default_rng(self.seeds["noise"])
         self.integrator = ModalIntegrator(self.n_modes, cfg.control.gain, cfg.control.delay)
         self.optical_gains[...] = 1.0
@@ -173,6 +173,28 @@ class AOSystem:
             self.dispersion.apply(self.sensor.pyramid, cfg.telescope.diameter)
         else:
             self.sensor.pyramid.set_psf_offsets(np.zeros((self.sensor.pyramid.n_wavelengths, 2)))
+
+    def _initial_atmosphere(self) -> Atmosphere:
+        """The atmosphere at t = 0 for the current configuration and turbulence seed.
+
+        Drawing it (an FFT screen and a burn-in of ``8 m`` extruded columns per layer) is the
+        costliest part of a reset. The screens are drawn for r0 = 1 m and scaled by r0 on output,
+        so a reset that changes r0 (or anything but the seed, the layers, L0 and the grid) starts
+        from a copy of the previous draw: bit for bit the turbulence a fresh draw gives, as in
+        every sweep whose cases share their seed (``same_turbulence``).
+        """
+        from ..atmosphere.profiles import layers_from_config
+
+        cfg = self.config
+        key = (self.seeds["atmosphere"], layers_from_config(cfg.atmosphere), cfg.atmosphere.L0,
+               cfg.telescope.resolution, cfg.telescope.pixel_scale)
+        if self._fresh_atmosphere is None or self._fresh_atmosphere[0] != key:
+            with threadpool_limits(limits=BLAS_THREADS, user_api="blas"):
+                fresh = Atmosphere.from_config(cfg.atmosphere, cfg.telescope, np.random.default_rng(self.seeds["atmosphere"]))
+            self._fresh_atmosphere = (key, fresh)
+        atmosphere = self._fresh_atmosphere[1].copy()
+        atmosphere.r0 = cfg.atmosphere.r0
+        return atmosphere
 
     @property
     def band_names(self) -> tuple[str, ...]:
@@ -377,11 +399,12 @@ class ClosedLoop:
         self.residual = np.empty(system.pupil.shape)  # (N, N) [m]
         self.command = np.zeros(basis.n_modes)
         self.wall_s = 0.0
+        self.cpu_s = 0.0  # process CPU time of the frames (all threads)
 
     def step(self) -> None:
         """Simulate one frame (see the module docstring for the order of operations)."""
         system, cfg, t = self.system, self.system.config, self.t
-        t0 = _time.perf_counter()
+        t0, c0 = _time.perf_counter(), _time.process_time()
         if t:
             system.atmosphere.advance(self.dt)
         system.atmosphere.opd(out=self.residual)
@@ -411,6 +434,7 @@ class ClosedLoop:
         self.command = system.integrator.step(c_poly).copy()
         self.t += 1
         self.wall_s += _time.perf_counter() - t0
+        self.cpu_s += _time.process_time() - c0
 
     def _noise_variance(self) -> xr.DataArray:
         """Propagated photon-noise variance of the raw ``c_band`` [m^2], (band, mode).
@@ -447,6 +471,7 @@ class ClosedLoop:
             "settle_frames": int(settle),
             "seed": int(cfg.seed),
             "wall_s": float(self.wall_s),
+            "frames_cpu_s": float(self.cpu_s),
             "frames_per_s": float(rec.n / self.wall_s) if self.wall_s > 0 else float("nan"),
             "bands": list(system.band_names),
             "r0_m": float(cfg.atmosphere.r0),

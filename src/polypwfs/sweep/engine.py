@@ -21,8 +21,10 @@ import importlib
 import json
 import os
 import pickle
+import socket
 import time
 import warnings
+from collections import OrderedDict
 from pathlib import Path
 from typing import Any, Callable
 
@@ -32,7 +34,7 @@ import xarray as xr
 from ..io import atomic_path, save_dataset, write_json
 from .spec import ENGINE_VERSION, TASK_PREFIX, Case, SpecError, SweepSpec, expand_cases, fft_backend, load_spec, reference_config
 
-__all__ = ["run_sweep", "check_spec", "prepare_group", "run_case", "group_key", "build_config", "assemble_results", "TASKS", "TIMING_VARIABLES"]
+__all__ = ["run_sweep", "check_spec", "prepare_group", "run_case", "group_key", "build_config", "assemble_results", "case_overhead", "TASKS", "TIMING_VARIABLES"]
 
 TASKS = {
     "loop": "polypwfs.sweep.engine:_loop_task",
@@ -45,8 +47,13 @@ and returning a mapping of variable name -> number or ``xarray.DataArray``."""
 TIMING_VARIABLES = ("frames_per_s", "wall_s", "case_wall_s")
 """Variables measuring the machine, not the physics: they differ between runs."""
 
-_SYSTEMS: dict[str, Any] = {}
-"""The built system of the current group in this worker process (one at a time)."""
+_SYSTEMS: "OrderedDict[str, tuple[Any, int]]" = OrderedDict()
+"""The built systems in this worker process, by group key, least recently used first, with
+their pickled sizes [bytes] (see :func:`_system_for`)."""
+
+SYSTEMS_MEMORY_FRACTION = 0.25
+"""Share of a worker's memory limit (of the machine's memory per core outside dask) that the
+built systems kept in a worker process may take, the current one aside."""
 
 
 # --------------------------------------------------------------------------- grouping
@@ -96,37 +103,65 @@ def _lut_grid(config) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------- worker side
-def _load_system(path: Path) -> tuple[Any, str | None]:
-    """A pickled system, or (None, warning) when missing or unreadable."""
-    if not path.exists():
-        return None, None
+def _load_system(path: Path) -> tuple[Any, int, str | None]:
+    """A pickled system and its size, or (None, 0, warning) when missing or unreadable."""
     try:
-        with open(path, "rb") as fh:
-            return pickle.load(fh), None
+        data = path.read_bytes()
+    except FileNotFoundError:
+        return None, 0, None
+    try:
+        return pickle.loads(data), len(data), None
     except Exception as exc:  # a truncated or foreign file: rebuild it
-        return None, f"cache: {path.name} is unreadable ({type(exc).__name__}); rebuilding it"
+        return None, 0, f"cache: {path.name} is unreadable ({type(exc).__name__}); rebuilding it"
+
+
+def _systems_budget() -> float:
+    """Bytes the kept systems may take in this process (:data:`SYSTEMS_MEMORY_FRACTION`)."""
+    limit = None
+    try:
+        from distributed import get_worker
+
+        limit = get_worker().memory_manager.memory_limit
+    except Exception:  # not in a dask worker, or a worker without a limit
+        pass
+    if not limit:
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+        limit = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / cores
+    return SYSTEMS_MEMORY_FRACTION * limit
 
 
 def _system_for(info: dict) -> tuple[Any, bool, str | None]:
-    """The group's system in this process: memory, then the cache, else built here."""
+    """The group's system in this process: memory, then the cache, else built here.
+
+    A worker keeps the systems it used (least recently used dropped first) while their pickled
+    sizes fit in :func:`_systems_budget`, so a sweep whose consecutive cases alternate between
+    sensors (a study's claim panel: every sensor at one condition) loads each system from the
+    cache once per worker, not once per case; the current system is always kept.
+    """
     from ..config import validate_config
     from ..simulation.loop import build
 
     key = info["key"]
     if key in _SYSTEMS:
-        return _SYSTEMS[key], False, None
+        _SYSTEMS.move_to_end(key)
+        return _SYSTEMS[key][0], False, None
     path = Path(info["path"])
-    system, warning = _load_system(path)
+    system, size, warning = _load_system(path)
     built = system is None
     if built:
         system = build(validate_config(info["config"]), n_threads=info["threads"], fft_backend=info["fft"])
+        data = pickle.dumps(system, protocol=pickle.HIGHEST_PROTOCOL)
+        size = len(data)
         try:
             with atomic_path(path) as tmp:
-                tmp.write_bytes(pickle.dumps(system, protocol=pickle.HIGHEST_PROTOCOL))
+                tmp.write_bytes(data)
         except OSError as exc:  # a read-only or absent cache folder on this machine
             warning = f"cache: cannot write {path} ({exc.strerror}); the system is kept in memory only"
-    _SYSTEMS.clear()  # one built system per worker process
-    _SYSTEMS[key] = system
+        del data
+    budget = _systems_budget() - size
+    while _SYSTEMS and sum(n for _, n in _SYSTEMS.values()) > budget:
+        _SYSTEMS.popitem(last=False)
+    _SYSTEMS[key] = (system, size)
     return system, built, warning
 
 
@@ -141,7 +176,7 @@ def prepare_group(info: dict, lut_configs: list[dict]) -> dict:
     from ..optical_gain.lut import load_or_build_lut, lut_key
 
     t0 = time.perf_counter()
-    out = dict(info, built=False, luts_built=0, warning=None, error=None)
+    out = dict(info, built=False, luts_built=0, warning=None, error=None, start=time.time(), worker=_worker_name())
     try:
         system, out["built"], out["warning"] = _system_for(info)
         lut_dir = Path(info["cache"]) / "luts"
@@ -154,6 +189,7 @@ def prepare_group(info: dict, lut_configs: list[dict]) -> dict:
     except Exception as exc:
         out["error"] = f"build: {_one_line(exc)}"
     out["prepare_s"] = time.perf_counter() - t0
+    out["end"] = time.time()
     return out
 
 
@@ -167,7 +203,7 @@ def _import(path: str) -> Callable:
     return getattr(importlib.import_module(module), name)
 
 
-def _loop_task(system, config, payload: dict) -> tuple[dict, Any]:
+def _loop_task(system, config, payload: dict, timings: dict | None = None) -> tuple[dict, Any]:
     """One closed loop on the group's system; variables and the telemetry.
 
     The OG compensator is the one :func:`~polypwfs.simulation.loop.run` attaches from the
@@ -175,16 +211,28 @@ def _loop_task(system, config, payload: dict) -> tuple[dict, Any]:
     :class:`~polypwfs.optical_gain.compensation.OpticalGainCompensator` a ``hooks.step`` factory
     returns (its look-up table is on ``system.lut`` before the factory is called); the table is
     cached with the built systems.
+
+    ``timings`` (optional) receives the wall times of the phases [s]: ``reset_s``
+    (:meth:`AOSystem.reset`), ``hook_s`` (look-up table and step-hook factory), ``run_s`` (the whole
+    :func:`~polypwfs.simulation.loop.run` call), ``frames_s`` (its frames, the loop's own
+    ``wall_s``; ``frames_cpu_s`` their CPU time) and ``outputs_s`` (the variables below).
     """
     from ..simulation.loop import run
 
+    timings = {} if timings is None else timings
+    t0 = time.perf_counter()
     system.reset(**_resets(config, system.config))
+    t1 = time.perf_counter()
     lut_cache = Path(payload["cache"]) / "luts"
     og = config.optical_gain
     if payload["step"] and (og.tracking or (og.compensation and og.source in ("tracker", "lut"))):
         system.optical_gain_lut(lut_cache)  # kept on the system: a step factory may build its own compensator
     user = _import(payload["step"])(system, payload["coords"]) if payload["step"] else None
+    t2 = time.perf_counter()
     result = run(system, step_hook=user, lut_cache=lut_cache)
+    t3 = time.perf_counter()
+    timings.update(reset_s=t1 - t0, hook_s=t2 - t1, run_s=t3 - t2, frames_s=float(result.summary["wall_s"]),
+                   frames_cpu_s=float(result.summary["frames_cpu_s"]))
     s = result.summary
     if not np.isfinite(s["residual_rms_nm"]):
         raise FloatingPointError("loop diverged: the residual rms is not finite")
@@ -221,41 +269,61 @@ def _loop_task(system, config, payload: dict) -> tuple[dict, Any]:
         out["psf"] = xr.DataArray(result.psf, dims=["psf_y", "psf_x"],
                                   attrs={"units": "Strehl", "sampling_lambda_over_d": result.psf_sampling})
     telemetry = result.telemetry if "telemetry" in payload["save"] else None
+    timings["outputs_s"] = time.perf_counter() - t3
     return out, telemetry
+
+
+def _worker_name() -> str:
+    """This process on this machine (a dask worker is one process)."""
+    return f"{socket.gethostname()}:{os.getpid()}"
 
 
 def run_case(payload: dict, group: dict | None) -> tuple[xr.Dataset, Any]:
     """Compute one case; a case that raises comes back with ``status = 1`` and its error.
 
     Returns the case's Dataset (scalars, ``psd``/``psf`` when saved; attributes: case id,
-    coordinates, seed, configuration, status, error) and its telemetry (or None).
+    coordinates, seed, configuration, status, error, ``timings``) and its telemetry (or None).
+    ``timings`` (JSON) holds where the case's time went on the worker: ``start``/``end`` (epoch
+    [s]), ``worker``, ``cpu_s`` (process CPU time), and the wall times ``config_s`` (validation),
+    ``system_s`` (the group's system: memory, cache file or build), the loop phases of
+    :func:`_loop_task` and ``dataset_s`` (this Dataset); ``case_wall_s`` is their sum.
     """
     from ..config import validate_config
 
-    t0 = time.perf_counter()
+    timings: dict[str, Any] = {"start": time.time(), "worker": _worker_name()}
+    t0, c0 = time.perf_counter(), time.process_time()
     config = validate_config(payload["config"])
+    timings["config_s"] = time.perf_counter() - t0
     variables: dict[str, Any] = {}
     telemetry, error, built, warning = None, None, False, None
     try:
         if group is not None and group.get("error"):
             raise RuntimeError(group["error"])
         if payload["task"] == "loop":
+            t1 = time.perf_counter()
             system, built, warning = _system_for(group)
-            variables, telemetry = _loop_task(system, config, payload)
+            timings["system_s"] = time.perf_counter() - t1
+            variables, telemetry = _loop_task(system, config, payload, timings)
         else:
+            t1 = time.perf_counter()
             variables = dict(_import(TASKS.get(payload["task"], payload["task"]))(config, payload["params"]))
+            timings["task_s"] = time.perf_counter() - t1
     except Exception as exc:  # recorded, the sweep goes on
         error = _one_line(exc)
+    t2 = time.perf_counter()
     ds = xr.Dataset()
     for name, value in variables.items():
         ds[name] = value if isinstance(value, xr.DataArray) else xr.DataArray(np.asarray(value))
     ds["status"] = xr.DataArray(np.int8(error is not None), attrs={"flag_values": "0 1", "flag_meanings": "ok failed"})
-    ds["case_wall_s"] = xr.DataArray(time.perf_counter() - t0, attrs={"units": "s"})
     ds.attrs.update(
         case_id=payload["case_id"], coords=json.dumps(payload["coords"]), seed=int(config.seed),
         config=config.to_yaml(), task=payload["task"], error=error or "", built_system=int(built),
         warning=warning or "",
     )
+    t_end = time.perf_counter()
+    ds["case_wall_s"] = xr.DataArray(t_end - t0, attrs={"units": "s"})
+    timings.update(dataset_s=t_end - t2, cpu_s=time.process_time() - c0, end=time.time())
+    ds.attrs["timings"] = json.dumps({k: round(v, 6) if isinstance(v, float) else v for k, v in timings.items()})
     return ds, telemetry
 
 
@@ -290,14 +358,19 @@ def _axis_values(spec: SweepSpec, cases: list[Case], axis: str, position: int) -
     return [values[i] for i in sorted(values)]
 
 
-def assemble_results(spec: SweepSpec, cases: list[Case], out: Path) -> xr.Dataset:
+def assemble_results(spec: SweepSpec, cases: list[Case], out: Path, loaded: dict[str, xr.Dataset] | None = None) -> xr.Dataset:
     """``results.nc`` from ``cases/``: one Dataset with the spec's axes as dimensions.
 
     Missing cases (not computed, or lost with their worker) are NaN with ``status = 1``.
+    ``loaded`` (optional): case id -> the Dataset as written to ``cases/`` (the driver keeps the
+    ones it read or wrote in this run); the other cases are read from their files.
     """
     dims = spec.dims
     shape = [len(spec.grid[a]) for a in spec.grid] + ([len(next(iter(spec.zip.values())))] if spec.zip else []) + [spec.repeats]
-    loaded = {c.case_id: _read_case(_case_path(out, c)) for c in cases}
+    loaded = dict(loaded or {})
+    for c in cases:
+        if loaded.get(c.case_id) is None:
+            loaded[c.case_id] = _read_case(_case_path(out, c))
     arrays: dict[str, np.ndarray] = {}
     templates: dict[str, xr.DataArray] = {}
     status = np.ones(shape, np.int8)
@@ -417,11 +490,16 @@ def run_sweep(
     emit = progress or (lambda event: None)
 
     todo: list[Case] = []
+    kept = _KeptCases()
     for case in cases:
         path = _case_path(out, case)
-        if path.exists() and _read_case(path) is None:
-            emit({"event": "warning", "message": f"{path.name}: unreadable case file, computing the case again"})
-            path.unlink()
+        if path.exists():
+            ds = _read_case(path)
+            if ds is None:
+                emit({"event": "warning", "message": f"{path.name}: unreadable case file, computing the case again"})
+                path.unlink()
+            else:
+                kept.add(case.case_id, ds)
         if not path.exists():
             todo.append(case)
     resumed = len(cases) - len(todo)
@@ -429,9 +507,9 @@ def run_sweep(
     emit({"event": "start", "total": len(cases), "done": resumed, "dashboard": None})
     t_compute = time.perf_counter()
     if todo:
-        summary.update(_compute(spec, root, todo, out, cache_dir, client, workers, scheduler, emit, len(cases), resumed))
+        summary.update(_compute(spec, root, todo, out, cache_dir, client, workers, scheduler, emit, len(cases), resumed, kept))
     t_assemble = time.perf_counter()
-    results = assemble_results(spec, cases, out)
+    results = assemble_results(spec, cases, out, kept.cases)
     save_dataset(results, out / "results.nc")
     # fixed (per-sweep, not per-case) driver costs: spec expansion and resume check, grouping and
     # submission, and the final assembly of results.nc
@@ -444,12 +522,30 @@ def run_sweep(
     return results
 
 
-def _compute(spec, root, todo, out, cache_dir, client, workers, scheduler, emit, total, resumed) -> dict:
+class _KeptCases:
+    """The case Datasets the driver read or wrote in this run, for ``results.nc`` (not read again),
+    up to :attr:`limit` bytes of data (beyond, the files are read at the end)."""
+
+    limit = 256 * 2**20
+
+    def __init__(self) -> None:
+        self.cases: dict[str, xr.Dataset] = {}
+        self.nbytes = 0
+
+    def add(self, case_id: str, ds: xr.Dataset) -> None:
+        if self.nbytes + ds.nbytes <= self.limit:
+            self.cases[case_id] = ds
+            self.nbytes += ds.nbytes
+
+
+def _compute(spec, root, todo, out, cache_dir, client, workers, scheduler, emit, total, resumed, kept=None) -> dict:
     from contextlib import ExitStack
 
     from dask.distributed import Client, LocalCluster, as_completed
 
     t_enter = time.perf_counter()
+    import h5netcdf  # noqa: F401  (the case files' writer: imported once here, not in the first case's delivery)
+
     reference = reference_config(spec, root)
     threads, fft = spec.threads_per_case, fft_backend(spec)
     groups: dict[str, dict] = {}
@@ -513,6 +609,7 @@ def _compute(spec, root, todo, out, cache_dir, client, workers, scheduler, emit,
                   "cluster_start_s": round(cluster_s, 3),
                   "driver_setup_s": round(time.perf_counter() - t_enter - cluster_s, 3)}
         done = resumed
+        timeline: list[dict] = []
         for fut in as_completed(list(case_futures)):
             case = case_futures.pop(fut)
             try:
@@ -521,9 +618,14 @@ def _compute(spec, root, todo, out, cache_dir, client, workers, scheduler, emit,
                 ds, telemetry = None, None
                 error = f"not computed: {_one_line(exc)}"
             else:
+                received = time.time()
                 save_dataset(ds, _case_path(out, case))
+                if kept is not None:
+                    kept.add(case.case_id, ds)
                 if telemetry is not None:
                     save_dataset(telemetry, out / "telemetry" / f"{case.case_id}.nc")
+                timeline.append(dict(json.loads(ds.attrs.get("timings", "{}")), case_wall_s=float(ds["case_wall_s"]),
+                                     received=received, written=time.time(), group=group_of.get(case.case_id)))
                 error = ds.attrs["error"] or None
                 counts["calibrations"] += int(ds.attrs.get("built_system", 0))
                 if ds.attrs.get("warning"):
@@ -534,15 +636,81 @@ def _compute(spec, root, todo, out, cache_dir, client, workers, scheduler, emit,
             counts["failed"] += error is not None
             emit({"event": "case", "label": case.label(), "case_id": case.case_id, "status": 1 if error else 0,
                   "error": error, "done": done, "failed": counts["failed"], "total": total})
+        prepared: dict[str, dict] = {}
         for key, fut in group_futures.items():
             try:
                 info = fut.result()
             except Exception as exc:
                 emit({"event": "warning", "message": f"group {key}: {_one_line(exc)}"})
                 continue
+            prepared[key] = info
             counts["calibrations"] += int(info["built"])
             counts["luts_built"] += int(info["luts_built"])
             counts["prepare_s"] = round(counts["prepare_s"] + info["prepare_s"], 3)
             if info["warning"]:
                 emit({"event": "warning", "message": info["warning"]})
+    counts["overhead"] = case_overhead(timeline, prepared)
     return counts
+
+
+def case_overhead(timeline: list[dict], prepared: dict[str, dict] | None = None) -> dict:
+    """Where the computed cases' time went outside their loop frames (the ``overhead`` summary).
+
+    Per case, the overhead is everything between the end of the previous task on its worker and
+    the moment its file is written by the driver, except the loop's own frames:
+
+        overhead = (case_wall_s - frames_s)          on the worker: validation, system, reset,
+                                                     run() outside the frames, outputs, Dataset
+                 + idle_s                            the worker idle before the case: start minus
+                                                     the later of its previous task's end on that
+                                                     worker and its group's prepare end
+                 + written - end                     result transfer to the driver, the driver's
+                                                     notification and its atomic write
+
+    (a worker's first case with no prepare before it has none: the worker's start and the
+    calibrations are not per-case costs). ``fraction`` = total overhead / total ``case_wall_s``;
+    ``fraction_after_first`` the same without each worker's first case (which also pays the
+    process's one-off imports and first use of its system); ``cpu_fraction`` = 1 - the frames'
+    CPU time / the case's CPU time on the worker (the in-worker share, robust to a loaded machine). Parameters:
+    ``timeline`` one mapping per computed case (``run_case``'s ``timings`` with
+    ``case_wall_s``, ``received``, ``written``, ``group``), ``prepared`` the prepare tasks' results
+    by group key (``start``, ``end``, ``worker``). All means are over the loop cases [s]; the
+    worker and driver clocks are assumed to agree (one machine; on a cluster, NTP's few ms).
+    """
+    rows = [t for t in timeline if "frames_s" in t and "end" in t]
+    if not rows:
+        return {"cases": 0}
+    prepared = prepared or {}
+    tasks = sorted([(t["start"], t["end"], t["worker"], i) for i, t in enumerate(rows)]
+                   + [(g["start"], g["end"], g["worker"], None) for g in prepared.values() if "start" in g])
+    previous: dict[str, float] = {}
+    idle = [0.0] * len(rows)
+    first = {min((t["start"], i) for i, t in enumerate(rows) if t["worker"] == w)[1] for w in {t["worker"] for t in rows}}
+    for start, end, worker, i in tasks:
+        if i is not None:
+            ready = max(previous.get(worker, -np.inf), prepared.get(rows[i].get("group"), {}).get("end", -np.inf))
+            idle[i] = max(start - ready, 0.0) if np.isfinite(ready) else 0.0
+        previous[worker] = end
+    def fraction(idx: list[int]) -> float:
+        if not idx:
+            return float("nan")
+        total = sum(rows[i]["case_wall_s"] - rows[i]["frames_s"] + idle[i] + rows[i]["written"] - rows[i]["end"] for i in idx)
+        return round(total / sum(rows[i]["case_wall_s"] for i in idx), 4)
+
+    phases = ("config_s", "system_s", "reset_s", "hook_s", "run_s", "frames_s", "outputs_s", "dataset_s", "cpu_s", "frames_cpu_s")
+    mean = {k: float(np.mean([t.get(k, 0.0) for t in rows])) for k in phases}
+    mean["run_outside_frames_s"] = mean.pop("run_s") - mean["frames_s"]
+    case_wall = float(np.mean([t["case_wall_s"] for t in rows]))
+    worker = case_wall - mean["frames_s"]
+    transfer = float(np.mean([t["received"] - t["end"] for t in rows]))
+    write = float(np.mean([t["written"] - t["received"] for t in rows]))
+    per_case = worker + float(np.mean(idle)) + transfer + write
+    return {
+        "cases": len(rows), "case_wall_s": round(case_wall, 4), "per_case_s": round(per_case, 4),
+        "fraction": fraction(list(range(len(rows)))),
+        "fraction_after_first": fraction([i for i in range(len(rows)) if i not in first]),
+        "cpu_fraction": round(1.0 - mean["frames_cpu_s"] / mean["cpu_s"], 4) if mean["cpu_s"] > 0 else float("nan"),
+        "worker_outside_frames_s": round(worker, 4), "idle_s": round(float(np.mean(idle)), 4),
+        "transfer_s": round(transfer, 4), "write_s": round(write, 4),
+        **{k: round(v, 4) for k, v in mean.items()},
+    }
