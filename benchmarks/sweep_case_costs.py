@@ -41,7 +41,7 @@ def main() -> dict:
     sys.path.insert(0, str(Path(__file__).parent))
     from sweep_scaling import SPEC
 
-    from polypwfs.io import save_dataset
+    from polypwfs.io import atomic_path, save_dataset
     from polypwfs.simulation.loop import build
     from polypwfs.sweep.engine import check_spec
     from polypwfs.sweep.spec import load_spec
@@ -63,8 +63,8 @@ def main() -> dict:
     ds["status"] = xr.DataArray(np.int8(0), attrs={"flag_values": "0 1", "flag_meanings": "ok failed"})
     ds.attrs.update(case_id="0" * 20, coords="{}", seed=1, config=config.to_yaml(), task="loop", error="", built_system=0, warning="")
 
-    def direct(path):
-        with h5netcdf.File(path, "w") as f:
+    def direct(path):  # the same file, atomically, without xarray
+        with atomic_path(path) as tmp, h5netcdf.File(tmp, "w") as f:
             for name, v in ds.data_vars.items():
                 var = f.create_variable(name, (), data=v.values)
                 if v.dtype.kind == "f":
