@@ -117,7 +117,7 @@ def _load_system(path: Path) -> tuple[Any, int, str | None]:
 
 def _systems_budget() -> float:
     """Bytes the kept systems may take in this process (:data:`SYSTEMS_MEMORY_FRACTION`)."""
-    limit = None
+    limit: float | None = None
     try:
         from distributed import get_worker
 
@@ -127,7 +127,7 @@ def _systems_budget() -> float:
     if not limit:
         cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
         limit = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / cores
-    return SYSTEMS_MEMORY_FRACTION * limit
+    return SYSTEMS_MEMORY_FRACTION * float(limit)
 
 
 def _system_for(info: dict) -> tuple[Any, bool, str | None]:
