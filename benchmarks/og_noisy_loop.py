@@ -5,7 +5,7 @@ The demo system with 60 modes (4 m, 20 cm pitch, Z Y J H, r0 = 8 cm, 500 Hz, 0.8
 every 0.1 s, 0.2 s tracking window), as in tests/optical_gain/test_compensation.py and
 test_noisy_loop.py. Prints the JSON object after each section (the last line is complete).
 
-Usage: python benchmarks/og_noisy_loop.py [--cache DIR] [--skip-scan]
+Usage: python benchmarks/og_noisy_loop.py [--cache DIR] [--skip-scan] [--scan-only] [--scan-source lut|tracker]
 """
 
 from __future__ import annotations
@@ -41,6 +41,7 @@ def main() -> None:
     ap.add_argument("--cache", default="og-noisy-cache")
     ap.add_argument("--skip-scan", action="store_true")
     ap.add_argument("--scan-only", action="store_true")
+    ap.add_argument("--scan-source", choices=("lut", "tracker"), default="lut")
     args = ap.parse_args()
     out = {"loadavg": os.getloadavg()}
     lut = None
@@ -102,11 +103,19 @@ def late_rms(result, start_s: float) -> float:
 
 
 def scan(args, out, lut=None) -> None:
-    """Step iv against a scan of five single gains, H = 8 and H = 13 (same turbulence and noise)."""
+    """Step iv against a scan of five single gains, H = 8 and H = 13 (same turbulence and noise).
+
+    The configuration of ``tests/optical_gain/test_noisy_loop.py`` (ideal photon-counting
+    detector), compensated with the LUT's gains at the configured r0 in every run so that the
+    runs differ only in their modal gains (``docs/modal-gains.md``); ``--scan-source tracker``
+    compensates with the TLS tracker instead (each run then has its own r0 fits).
+    """
     result = {}
+    source = {"optical_gain.source": "lut", "optical_gain.tracking": False} if args.scan_source == "lut" else {
+        "optical_gain.source": "tracker", "optical_gain.tracking": True, "optical_gain.method": "tls"}
     for mag in (8.0, 13.0):
         s = build(load_preset("demo").updated(**{**BASE, "source.magnitude": mag, "optical_gain.truth_frames": 0,
-                                                 "optical_gain.compensation": True, "optical_gain.method": "tls"}))
+                                                 "detector.kind": "ideal", "optical_gain.compensation": True, **source}))
         if lut is not None:
             s.lut = lut
         else:

@@ -442,6 +442,9 @@ class OpticalGainConfig(_Section):
     gain_min: float = Field(0.1, gt=0, le=1, description="lower clamp of the compensated optical gains")
     gain_max: float = Field(1.5, ge=1, le=10, description="upper clamp of the compensated optical gains")
     max_fit_residual: float = Field(0.3, gt=0, description="rms ratio residual above which an r0 fit is held")
+    max_gain_drop: float = Field(0.2, gt=0, le=1, description=(
+        "source psf: largest relative fall of a band's mean PSF-derived gain between two updates; a larger fall "
+        "is a loss of lock and returns the loop to its uncompensated state for the rest of the run"))
 
     @model_validator(mode="after")
     def _check(self) -> "OpticalGainConfig":

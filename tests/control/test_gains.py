@@ -11,6 +11,7 @@ from polypwfs.control.gains import (
     noise_transfer,
     ntf_impulse_response,
     optimise_gains_from_pseudo_open_loop,
+    optimise_gains_per_radial_order,
     optimise_modal_gains,
     rejection_transfer,
     residual_variance,
@@ -192,3 +193,36 @@ def test_noise_counted_once_from_a_measured_pseudo_open_loop():
     sim = simulate_loop(phi, noise, np.array([g_once[0], g_twice[0]]), 2)[2000:].var(axis=0)
     assert sim[0] < sim[1]
     assert sim[0] == pytest.approx(v_true[0], rel=0.03)
+
+
+def test_gains_per_radial_order_pool_the_modes_of_an_order():
+    """Step iv from a short buffer (docs/modal-gains.md, "Estimating the PSD"): one gain per
+    radial order minimises the summed cost of its modes exactly, and from 200-frame
+    pseudo-open-loop buffers of modes that share one spectrum (AR(1), a = 0.99, sigma_n^2 = 0.05:
+    optimum 0.318, test above) it scatters less around the optimum than per-mode gains, with no
+    spurious g = 0."""
+    f = np.linspace(0, FRAME_RATE / 2, 1001)
+    order = np.array([1, 1, 2, 2, 2, 3, 3, 3, 3])
+    scale = np.array([4.0, 3.0, 1.0, 0.8, 1.2, 0.2, 0.3, 0.25, 0.1])
+    psd = ar1_psd(f, 0.99, 1.0)[:, None] * scale
+    noise = np.array([0.05, 0.05, 0.05, 0.05, 0.05, 0.1, 0.1, 0.1, 0.1])
+    g, v = optimise_gains_per_radial_order(f, psd, order, noise, 2, FRAME_RATE)
+    grid = np.linspace(0, 0.99, 991)
+    cost = residual_variance(grid, f, psd, noise, 2, FRAME_RATE)
+    for n in (1, 2, 3):
+        k = order == n
+        assert np.all(g[k] == g[k][0])
+        summed = cost[:, k].sum(axis=1)
+        assert abs(g[k][0] - grid[np.argmin(summed)]) < 2e-3
+        assert v[k][0] == pytest.approx(summed.min() / k.sum(), rel=1e-4)
+    # estimation: 400 buffers of 200 frames, 4 modes of one order with the same spectrum
+    rng = np.random.default_rng(5)
+    per_mode, pooled = [], []
+    for _ in range(400):
+        x = np.stack([ar1_series(rng, 200, 0.99, 1.0) for _ in range(4)], axis=1) + rng.standard_normal((200, 4)) * np.sqrt(0.05)
+        fw, pw = temporal_psd(x, FRAME_RATE, nperseg=100)
+        per_mode.append(optimise_gains_from_pseudo_open_loop(fw, pw, 2, FRAME_RATE)[0])
+        pooled.append(optimise_gains_per_radial_order(fw, pw, np.full(4, 2), 0.0, 2, FRAME_RATE)[0])
+    per_mode, pooled = np.array(per_mode), np.array(pooled)
+    assert np.sqrt(np.mean((pooled - 0.318) ** 2)) < 0.7 * np.sqrt(np.mean((per_mode - 0.318) ** 2))
+    assert pooled.min() > 0.1

@@ -7,6 +7,8 @@ attaches the compensator from the configuration, writes its updates to the telem
 
 from __future__ import annotations
 
+from importlib import resources
+
 import numpy as np
 import pytest
 
@@ -152,3 +154,37 @@ def test_compensation_stays_stable_on_a_coarse_10m_system(tmp_path):
     assert rms[-100:].mean() < 1.2 * rms[100:200].mean()  # no growth once closed
     g = out[True].telemetry["optical_gains"].values
     assert g.min() >= cfg.optical_gain.gain_min and g.max() <= cfg.optical_gain.gain_max
+
+
+def _limiting_magnitude_ci_case(**changes):
+    """The ci system of the limiting_magnitude study (its spec's ``set``), one of its cases."""
+    import yaml
+
+    text = (resources.files("polypwfs.studies") / "specs" / "limiting_magnitude.ci.yaml").read_text()
+    spec = yaml.safe_load(text)
+    return load_preset(spec["base"]).updated(**{**spec["set"], **changes})
+
+
+@pytest.mark.slow
+def test_psf_compensation_cannot_run_away_at_a_faint_magnitude():
+    """Item 5 on the limiting_magnitude ci system: the single-band H sensor at H = 13.5,
+    compensated through the closed-loop PSF with step iv, used to run away (30 um residual,
+    docs/studies.md) as the PSF-derived gains fell (0.62, 0.53, 0.39, then the clamp) and their
+    boost fed the noise back. The guard (``optical_gain.max_gain_drop``) detects the fall and
+    returns to the uncompensated loop: it stays locked (well below 1.1 um, half the K-band
+    wavelength) and within 10% (rms) of the same case uncompensated at the fixed gain 0.4."""
+    case = {"atmosphere.r0": "8 cm", "source.magnitude": 13.5, "pyramid.bands": ["H"],
+            "optical_gain.source": "psf", "optical_gain.tracking": False}
+    system = build(_limiting_magnitude_ci_case(**case))
+    out = {}
+    for comp in (True, False):
+        system.reset(**{"optical_gain.compensation": comp})
+        out[comp] = run(system)
+    comp, plain = out[True], out[False]
+    status = comp.telemetry["og_status"]
+    assert "lost_lock_time" in status.attrs and status.values[-1] == "held", status.values
+    assert np.all(comp.telemetry["optical_gains"].values[-1] == 1.0)  # the uncompensated state
+    rms = comp.telemetry["residual_rms_nm"].values
+    assert np.all(np.isfinite(rms)) and rms.max() < 1100.0, rms.max()
+    assert comp.summary["residual_rms_nm"] <= 1.10 * plain.summary["residual_rms_nm"], (
+        comp.summary["residual_rms_nm"], plain.summary["residual_rms_nm"])

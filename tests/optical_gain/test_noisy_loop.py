@@ -137,17 +137,20 @@ def _late_rms(result, start_s: float = 0.5) -> float:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("magnitude", [
-    8.0,
-    pytest.param(13.0, marks=pytest.mark.xfail(strict=True, reason=(
-        "not achieved yet: at H = 13 the optimised gains give 240.2 nm against 234.1 nm for the "
-        "best single gain 0.3 (benchmarks/og_noisy_loop.py --scan-only); see docs/optical-gain-tracking.md"))),
-])
+@pytest.mark.parametrize("magnitude", [8.0, 13.0])
 def test_optimised_modal_gains_against_a_scan_of_single_gains(magnitude):
     """Item 3 (paper Sec. 5.6 step iv): at a faint magnitude (H = 13) the optimised modal gains
     beat the best of five single gains; at a bright one (H = 8) they are within 2% of it
-    (residual rms once step iv acts, same turbulence and noise in every run)."""
-    system = build(noisy(magnitude, **{"optical_gain.compensation": True, "optical_gain.method": "tls"}))
+    (residual rms once step iv acts, same turbulence and noise in every run).
+
+    The compensation is the LUT's at the configured r0 in every run, so the six runs differ only
+    in their modal gains: with TLS-tracked gains each run is compensated with its own, noisy
+    r0 fits (4.0-13.6 cm at H = 13), which decides the comparison instead of step iv
+    (docs/modal-gains.md, "Step iv at a faint magnitude"). Measured there (benchmarks/
+    og_noisy_loop.py --scan-only): H = 13 optimised 235.0 nm against 236.5 nm for the best
+    single gain 0.4; H = 8 190.4 nm against 196.2 nm (0.5)."""
+    system = build(noisy(magnitude, **{"optical_gain.compensation": True, "optical_gain.source": "lut",
+                                       "optical_gain.tracking": False}))
     scan = {}
     for gain in (0.1, 0.2, 0.3, 0.4, 0.5):
         system.reset(**{"control.gain": gain, "control.optimise_gains": False})

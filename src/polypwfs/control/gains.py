@@ -49,6 +49,7 @@ __all__ = [
     "residual_variance",
     "optimise_modal_gains",
     "optimise_gains_from_pseudo_open_loop",
+    "optimise_gains_per_radial_order",
     "temporal_psd",
     "frozen_flow_modal_psd",
 ]
@@ -324,6 +325,52 @@ def optimise_gains_from_pseudo_open_loop(
         variance ``sigma^2`` of a measurement (the residual as the sensor sees it).
     """
     return optimise_modal_gains(freq, psd_pol, 0.0, delay=delay, frame_rate=frame_rate, n_grid=n_grid)
+
+
+def optimise_gains_per_radial_order(
+    freq: np.ndarray,
+    psd: np.ndarray,
+    radial_order: np.ndarray,
+    noise_variance: np.ndarray | float = 0.0,
+    delay: int = 2,
+    frame_rate: float = 1.0,
+    n_grid: int = 200,
+) -> tuple[np.ndarray, np.ndarray]:
+    """One optimal gain per radial order: the gain minimising the summed residual of its modes.
+
+    The cost is linear in the PSD, so ``sum_(j in n) sigma_res,j^2(g)`` is the cost of
+    :func:`optimise_modal_gains` for the summed PSD ``sum_(j in n) PSD_j`` and the summed noise
+    variance. The modes of one radial order share the temporal spectrum (cut-off
+    ``0.3 (n + 1) V / D``, :func:`frozen_flow_modal_psd`) and nearly the same noise propagation,
+    so their optimal gains differ by estimation noise; pooling them divides the variance of the
+    estimated cost by about ``n + 1`` and removes the spurious ``g = 0`` of single modes whose
+    PSD estimate happened to be noise-like (``docs/modal-gains.md``, "Estimating the PSD").
+
+    Parameters
+    ----------
+    freq : ndarray, shape (n_f,)  [Hz]
+    psd : ndarray, shape (n_f, n_mode)  [unit^2 / Hz]
+    radial_order : ndarray of int, shape (n_mode,)
+    noise_variance : ndarray, shape (n_mode,), or float  [unit^2]
+        0 for a measured pseudo-open-loop PSD (:func:`optimise_gains_from_pseudo_open_loop`).
+    delay, frame_rate, n_grid
+        As in :func:`optimise_modal_gains`.
+
+    Returns
+    -------
+    gains : ndarray, shape (n_mode,)
+        The gain of each mode's radial order.
+    variance : ndarray, shape (n_mode,)  [unit^2]
+        The summed residual variance of the mode's order divided by its number of modes.
+    """
+    psd = np.asarray(psd, dtype=float)
+    order = np.asarray(radial_order)
+    levels, index = np.unique(order, return_inverse=True)
+    member = np.zeros((order.size, levels.size))
+    member[np.arange(order.size), index] = 1.0  # (n_mode, n_order)
+    noise = np.broadcast_to(np.asarray(noise_variance, dtype=float), (order.size,))
+    gains, variance = optimise_modal_gains(freq, psd @ member, noise @ member, delay, frame_rate, n_grid)
+    return gains[index], (variance / member.sum(axis=0))[index]
 
 
 def temporal_psd(

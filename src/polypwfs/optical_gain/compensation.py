@@ -20,10 +20,11 @@ ii.  the photon-noise variance of every band is recomputed with the new gains,
 iii. the band weights become w = sigma^-2 / sum sigma^-2 (noise-optimal; photon-noise runs only,
      ``optical_gain.optimise_weights``);
 iv.  the modal loop gains are re-optimised (Gendron & Lena 1994) from the pseudo-open-loop
-     temporal PSD of each mode (``control.optimise_gains``). The measured pseudo-open-loop
+     temporal PSD (Welch, segments of ``min(256, N/2)`` frames of the N-frame buffer),
+     one gain per radial order (``control.optimise_gains``). The measured pseudo-open-loop
      PSD already holds the measurement noise, so the noise is counted through it once and not
-     added again (:func:`~polypwfs.control.gains.optimise_gains_from_pseudo_open_loop`,
-     derivation in ``docs/modal-gains.md``).
+     added again (:func:`~polypwfs.control.gains.optimise_gains_per_radial_order` with no
+     noise term; derivation and measurements in ``docs/modal-gains.md``).
 
 A compensator that cannot run away. Each update has a status (recorded as ``og_status``):
 
@@ -33,6 +34,16 @@ A compensator that cannot run away. Each update has a status (recorded as ``og_s
   ``optical_gain.max_fit_residual``, or the estimate was not finite: the last good gains stay;
 - ``no-data``: a band received no photons in the update period, or there are not enough frames
   (tracker) or PSF frames (psf) yet: the last good gains stay.
+
+Loss of lock (source ``psf``). The PSF-derived gains fall as the residual grows, and their 1/g
+boost multiplies the noise the loop integrates: at faint magnitudes this feeds back (more
+boost, more residual, lower gains) until the sensor saturates and the integrator random-walks
+on noise. The tracker's gains cannot do this (they are the LUT's, bounded by its r0 range), the
+LUT's are fixed. When a band's mean PSF-derived gain falls by more than
+``optical_gain.max_gain_drop`` (relative) from one update to the next -- the seeing does not
+change that fast; the loop is losing lock -- the compensator returns to the calibration state
+(gains 1, modal gains ``control.gain``: the uncompensated loop) and stays there for the rest
+of the run (status ``held``; the time is recorded as ``lost_lock_time`` on ``og_status``).
 
 The initial "last good" gains are 1 (the calibration state). The compensator only holds state
 and calls the pure functions of :mod:`.tracking`, :mod:`..reconstruction.noise` and
@@ -47,7 +58,7 @@ import numpy as np
 import xarray as xr
 from scipy.interpolate import PchipInterpolator
 
-from ..control.gains import optimise_gains_from_pseudo_open_loop, temporal_psd
+from ..control.gains import optimise_gains_per_radial_order, temporal_psd
 from ..optics.modes import radial_order_of_mode
 from ..reconstruction.noise import optimal_weights, propagated_noise_variance
 from .tracking import OpticalGainTracker
@@ -151,6 +162,8 @@ class OpticalGainCompensator:
         self._n_photon_frames = 0
         self._good = np.ones((n_band, n_mode))  # last good estimate: the calibration state
         self._orders = radial_order_of_mode(np.arange(n_mode))
+        self._last_psf_mean: np.ndarray | None = None  # band means of the previous PSF estimate
+        self.lost_lock_time: float | None = None  # time [s] of a detected loss of lock (source psf)
         # pseudo-open-loop history for the temporal PSDs of step iv
         self._pol = np.zeros((min(1024, max(64, 4 * self.update_frames)), n_mode))
         self._pol_n = 0
@@ -229,6 +242,14 @@ class OpticalGainCompensator:
         est, status, r0, cost = self._estimate()
         if est is not None and not np.all(np.isfinite(est)):
             est, status = None, "held"
+        if og.compensation and self.source == "psf" and est is not None and self.lost_lock_time is None:
+            mean = est.mean(axis=1)
+            if self._last_psf_mean is not None and np.any(mean < (1.0 - og.max_gain_drop) * self._last_psf_mean):
+                self.lost_lock_time = (t + 1) / system.config.control.frame_rate
+            self._last_psf_mean = mean
+        if self.lost_lock_time is not None:  # the uncompensated loop from now on
+            est, status = None, "held"
+            self._good = np.ones_like(self._good)
         if est is not None:
             safe = np.clip(est, og.gain_min, og.gain_max)
             if not np.array_equal(safe, est):
@@ -240,10 +261,14 @@ class OpticalGainCompensator:
             noise = self._noise_variance(gains)  # step ii
             if noise is not None and og.optimise_weights:
                 system.weights[...] = optimal_weights(noise)  # step iii
-            if system.config.control.optimise_gains and self._pol_n >= self._pol.shape[0]:
+            if self.lost_lock_time is not None:
+                system.integrator.gains[...] = system.config.control.gain
+            elif system.config.control.optimise_gains and self._pol_n >= self._pol.shape[0]:
                 fr = system.config.control.frame_rate
-                freq, psd = temporal_psd(self._pseudo_open_loop(), fr, nperseg=min(256, self._pol.shape[0]))
-                g, _ = optimise_gains_from_pseudo_open_loop(freq, psd, delay=system.config.control.delay, frame_rate=fr)
+                # Welch, segments of at most half the buffer (>= 3 with 50% overlap): docs/modal-gains.md "Estimating the PSD"
+                freq, psd = temporal_psd(self._pseudo_open_loop(), fr, nperseg=min(256, self._pol.shape[0] // 2))
+                # one gain per radial order, the noise counted once through the measured PSD
+                g, _ = optimise_gains_per_radial_order(freq, psd, self._orders, 0.0, system.config.control.delay, fr)
                 system.integrator.gains[...] = g  # step iv
         rec = self.record
         rec.time.append((t + 1) / system.config.control.frame_rate)
@@ -288,7 +313,8 @@ class OpticalGainCompensator:
             var("loop_gains", ("og_time", "mode"), rec.loop_gains, "1", "modal integrator gains")
             out["og_status"] = xr.DataArray(
                 np.array(rec.status, dtype=str), dims=("og_time",), coords=og_time,
-                attrs={"long_name": "status of the optical-gain update", "flag_values": " ".join(STATUSES)},
+                attrs={"long_name": "status of the optical-gain update", "flag_values": " ".join(STATUSES),
+                       **({} if self.lost_lock_time is None else {"lost_lock_time": self.lost_lock_time})},
             )
         g = self.og_true()
         if g is not None:
