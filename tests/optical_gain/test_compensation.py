@@ -184,7 +184,7 @@ def test_psf_compensation_cannot_run_away_at_a_faint_magnitude():
     status = comp.telemetry["og_status"]
     assert "lost_lock_time" in status.attrs and status.values[-1] == "held", status.values
     assert np.all(comp.telemetry["optical_gains"].values[-1] == 1.0)  # the uncompensated state
-    rms = comp.telemetry["residual_rms_nm"].values
+    rms = comp.telemetry["residual_rms_nm"].values[comp.summary["settle_frames"]:]  # the loop closes from open
     assert np.all(np.isfinite(rms)) and rms.max() < 1100.0, rms.max()
     assert comp.summary["residual_rms_nm"] <= 1.10 * plain.summary["residual_rms_nm"], (
         comp.summary["residual_rms_nm"], plain.summary["residual_rms_nm"])
