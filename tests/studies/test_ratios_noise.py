@@ -43,7 +43,10 @@ def test_noisy_runs_share_the_loop_and_the_truth(study):
     res = study[2]
     lsq, tls = res.isel(zip=1, repeat=0), res.isel(zip=2, repeat=0)
     assert float(lsq["strehl_k"]) == float(tls["strehl_k"])
-    np.testing.assert_array_equal(lsq["og_ratio_true"].values, tls["og_ratio_true"].values)
+    # The loop is the same bit for bit (Strehl above); the truth is the convolutional model on
+    # the loop's PSF, whose threaded FFT/BLAS reductions ran in two worker processes and once
+    # differed by 1 ulp (5.6e-16, a loaded full-suite run): equal to round-off, not to the bit.
+    np.testing.assert_allclose(lsq["og_ratio_true"].values, tls["og_ratio_true"].values, rtol=1e-12, atol=0)
     assert (study[0] / "figure.png").stat().st_size > 10_000
 
 
