@@ -14,6 +14,11 @@ worker's idle time before it (scheduling), plus the time from its end on the wor
 written by the driver (transfer, notification, atomic write). ``overhead_fraction`` = that mean /
 the mean in-worker case wall time (``case_s``); ``overhead_fraction_after_first`` the same
 without each worker's first case (it also pays the process's one-off imports);
+``scheduling_io_fraction`` the part of it that is scheduling and I/O only (the issue's
+measure: worker idle, transfer, the driver's atomic write, Dataset assembly, configuration
+validation, loading the built system), leaving out the case's own set-up work that any
+``polypwfs run`` also does (``reset``: drawing the case's turbulence for its seed; ``run()``
+outside the frames; outputs);
 ``cpu_overhead_fraction`` the in-worker part in CPU time (1 - frames' CPU / case CPU, robust to
 a loaded machine); ``overhead`` holds the phases. Also
 ``throughput_overhead_fraction`` = (wall_1_s - calibration time - fixed_s) / (cases x mean
@@ -85,6 +90,8 @@ def main() -> dict:
         "calibrations_1_worker": summary_1["calibrations"],
         "overhead_fraction": over["fraction"],
         "overhead_fraction_after_first": over["fraction_after_first"],
+        "scheduling_io_fraction": round(sum(over[k] for k in ("idle_s", "transfer_s", "write_s", "dataset_s", "config_s",
+                                                             "system_s")) / over["case_wall_s"], 4),
         "cpu_overhead_fraction": over["cpu_fraction"],
         "overhead_fraction_2_workers": summary_2["overhead"]["fraction"],
         "throughput_overhead_fraction": round((wall_1 - summary_1["prepare_s"] - fixed) / frames_total - 1, 4),
