@@ -7,20 +7,24 @@ the flattened pyramid) test no claim of the paper, but issue #10 sets some of th
 least +-2 um with the four bands", ...). Each such study registers, next to its code:
 
 * its description, once, on a function turning its ``headline.json`` into the rows the report
-  shows (a label, a value, a unit)::
+  shows (a label, a value, a unit):
 
-      @beyond("adc_feedback", title="ADC feedback from the chromatic tilt",
-              issue="Item 2: start with the ADC set for the wrong zenith angle ...")
-      def report_rows(h: dict) -> list[tuple[str, object, str]]:
-          return [("residual chromatic tilt, start", h["feedback"]["..."], "lambda_Z/D"), ...]
+  ```python
+  @beyond("adc_feedback", title="ADC feedback from the chromatic tilt",
+          issue="Item 2: start with the ADC set for the wrong zenith angle ...")
+  def report_rows(h: dict) -> list[tuple[str, object, str]]:
+      return [("residual chromatic tilt, start", h["feedback"]["tilt_start"], "lambda_Z/D"), ...]
+  ```
 
 * each goal the issue sets, with its rule in words, on a judge computing ``met`` / ``not met``
-  from the headline numbers only (as the claims' judges do)::
+  from the headline numbers only (as the claims' judges do):
 
-      @goal("adc_feedback/converges", study="adc_feedback", source="issue #10, item 2",
-            text="Residual chromatic tilt below 0.1 lambda_Z/D within 10 s, photon noise at H = 10.",
-            rule="met: ...; otherwise not met")
-      def _converges(headlines: dict[str, dict]) -> Verdict: ...
+  ```python
+  @goal("adc_feedback/converges", study="adc_feedback", source="issue #10, item 2",
+        text="Residual chromatic tilt below 0.1 lambda_Z/D within 10 s, photon noise at H = 10.",
+        rule="met: ...; otherwise not met")
+  def _converges(headlines: dict[str, dict]) -> Verdict: ...
+  ```
 
 A goal is ``not run`` when its study has no headline and ``error`` when the judge raises or
 returns a status other than ``met`` / ``not met`` (:func:`judge_goal`). A study without a goal
