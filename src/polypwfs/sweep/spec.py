@@ -12,6 +12,7 @@ from __future__ import annotations
 import hashlib
 import itertools
 import json
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -26,6 +27,21 @@ __all__ = ["SpecError", "HooksSpec", "SweepSpec", "Case", "load_spec", "expand_c
 
 ENGINE_VERSION = 1
 """Bumped when a case's result for the same configuration would change (part of the case id)."""
+
+LATER_FIELDS: dict[str, Callable[[dict[str, Any]], bool]] = {
+    # the PSF-source compensator's loss-of-lock guard (0.1.0 after the og_tracking full run)
+    "optical_gain.max_gain_drop": lambda d: bool(d["optical_gain"]["compensation"]) and d["optical_gain"]["source"] == "psf",
+}
+"""Configuration fields added after studies were computed, each with the condition under which
+it acts on a case (given the case's ``to_dict()``).
+
+A case's identity leaves such a field out while it cannot act, so that adding a field to the
+configuration keeps the ids of the finished cases it does not touch: ``polypwfs reproduce``
+skips them instead of recomputing hours of studies. Where the field acts, it is part of the
+identity and the case is recomputed. A new field that can change existing cases' results is
+registered here with the exact condition (docs/sweeps.md, "Case identity");
+``tests/sweep/test_case_identity.py`` checks that the committed full-size cases keep their ids.
+"""
 
 HOOK_FIELDS = {"og_tracking": "optical_gain.tracking", "og_compensation": "optical_gain.compensation"}
 """``hooks:`` names and the configuration fields they set in every case."""
@@ -296,6 +312,17 @@ def case_seed(spec_seed: int, seed_coords: dict[str, Any], repeat: int) -> int:
     return int((int(state[0]) << 31) ^ int(state[1]))  # < 2**63
 
 
+def identity_config(config: SystemConfig) -> dict[str, Any]:
+    """The configuration as it enters a case id: ``to_dict()`` without the :data:`LATER_FIELDS`
+    that cannot act on this case."""
+    data = config.to_dict()
+    for field, acts in LATER_FIELDS.items():
+        if not acts(data):
+            section, name = field.split(".", 1)
+            data[section].pop(name, None)
+    return data
+
+
 def expand_cases(spec: SweepSpec, root: Path | None = None) -> list[Case]:
     """Every case of the spec (grid x zip x repeats), each configuration validated.
 
@@ -331,7 +358,7 @@ def expand_cases(spec: SweepSpec, root: Path | None = None) -> list[Case]:
             for r in range(spec.repeats):
                 case_cfg = cfg.updated(seed=case_seed(spec_seed, seed_coords, r))
                 ident = _canonical({
-                    "config": case_cfg.to_dict(), "task": spec.task, "params": params,
+                    "config": identity_config(case_cfg), "task": spec.task, "params": params,
                     "step": spec.hooks.step, "save": sorted(set(spec.save)),
                     "threads": spec.threads_per_case, "fft": fft_backend(spec), "engine": ENGINE_VERSION,
                 })
