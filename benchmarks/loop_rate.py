@@ -39,6 +39,8 @@ def main(n_frames: int = 300, wavelengths_per_band: int | None = None) -> dict:
         "bands": list(system.band_names),
         "modes": system.n_modes,
         "wavelengths": int(system.sensor.pyramid.n_wavelengths),
+        "fft_backend": system.sensor.pyramid.fft_backend,
+        "kernel": system.sensor.pyramid.kernel,
         "frames": n_frames,
         "frames_per_s": round(result.summary["frames_per_s"], 2),
         "calibration_s": round(system.timings["calibration_s"], 2),

@@ -2,7 +2,8 @@
 
 Configuration: 200 x 200 pupil, 50 x 50 pixels per pupil image, Z+Y+J+H, modulation 3 lambda/D
 at Z (20, 20, 16 and 12 modulation points), single precision, all cores, the default FFT
-library (pyFFTW when installed, else scipy.fft; ``--backend NAME`` picks one).
+library (pyFFTW when installed, else scipy.fft; ``--backend NAME`` picks one) and the default
+elementwise kernel (Numba when the ``jit`` extra is installed, else numpy; ``--kernel NAME``).
 
 ``floor_ms`` is the time of the bare FFTs the frame runs, with the same library, on the same
 planned buffers and threads: per row group (the points of one wavelength at the same x) the
@@ -12,7 +13,7 @@ point ``M`` column transforms of length ``n_fft`` and one ``M x M`` inverse FFT.
 minimum (the machine is shared) and the median are reported with the load average.
 
 Prints one JSON line: frame_ms, floor_ms, ratio_to_floor (+ details).
-Run: ``python benchmarks/pwfs_frame.py [--backend NAME] [--rounds N]``.
+Run: ``python benchmarks/pwfs_frame.py [--backend NAME] [--kernel numpy|numba] [--rounds N]``.
 """
 
 from __future__ import annotations
@@ -69,8 +70,8 @@ def timed(cases: dict, rounds: int) -> dict:
     return {name: (min(t), float(np.median(t)), min(cpu[name])) for name, t in times.items()}
 
 
-def main(backend: str | None = None, rounds: int = 60) -> dict:
-    pyr = paper_pyramid(fft_backend=backend)
+def main(backend: str | None = None, rounds: int = 60, kernel: str | None = None) -> dict:
+    pyr = paper_pyramid(fft_backend=backend, kernel=kernel)
     opd = np.random.default_rng(0).standard_normal(pyr.pupil.shape) * 50e-9 * pyr.pupil
     load = [os.getloadavg()[0]]
     t = timed({"frame": lambda: pyr.intensities(opd), "floor": floor_of(pyr)}, rounds)
@@ -78,6 +79,7 @@ def main(backend: str | None = None, rounds: int = 60) -> dict:
     return {
         "benchmark": "pwfs_frame",
         "fft_backend": pyr.fft_backend,
+        "kernel": pyr.kernel,
         "bands": ["Z", "Y", "J", "H"],
         "modulation_points": pyr.modulation_counts.tolist(),
         "row_groups": len(pyr._row_groups),
@@ -101,6 +103,7 @@ def main(backend: str | None = None, rounds: int = 60) -> dict:
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--backend", default=None, help="FFT library (default: the fastest installed)")
+    parser.add_argument("--kernel", default=None, help="elementwise kernel, numpy or numba (default: numba when installed)")
     parser.add_argument("--rounds", type=int, default=60)
     args = parser.parse_args()
-    print(json.dumps(main(args.backend, args.rounds)))
+    print(json.dumps(main(args.backend, args.rounds, args.kernel)))

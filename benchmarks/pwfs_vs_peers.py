@@ -593,6 +593,7 @@ def main(setup: Setup = Setup()) -> dict:
     modes = kl_maps(setup, codes.pupil).astype(np.float32)
     agreement = measure_agreement(codes, setup, modes)
     out = summary(setup, codes, timing, agreement)
+    out["ours_fft_backend"], out["ours_kernel"] = codes.ours.fft_backend, codes.ours.kernel
     out["elapsed_s"] = round(time.perf_counter() - t0, 1)
     out["load_average_1min"] = [round(load_start, 2), round(os.getloadavg()[0], 2)]
     for name in ("oopao_matched", "oopao_default", "hcipy_matched"):

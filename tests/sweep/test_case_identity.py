@@ -17,7 +17,7 @@ import yaml
 
 from polypwfs.studies import get_study
 from polypwfs.sweep import expand_cases, load_spec
-from polypwfs.sweep.spec import LATER_FIELDS, identity_config
+from polypwfs.sweep.spec import LATER_FIELDS
 
 RESULTS = Path(__file__).resolve().parents[2] / "docs" / "results"
 COMMITTED = sorted(p.parent.parent.name for p in RESULTS.glob("*/cases/*.nc")) if RESULTS.is_dir() else []
@@ -41,7 +41,15 @@ def test_committed_cases_keep_their_ids(name):
         assert case.config.seed == seed
         for k, v in coords.items():
             assert json.dumps(case.si[k]) == json.dumps(v), (name, k)
-        assert identity_config(case.config) == stored
+        # the stored configuration is the full one of its day: a later field it lacks must be
+        # one that cannot act on the case (so the id could leave it out)
+        current = case.config.to_dict()
+        for field, acts in LATER_FIELDS.items():
+            section, key = field.split(".", 1)
+            if key not in stored[section]:
+                assert not acts(current), f"{name}: {field} acts on {f.stem} but its stored configuration lacks it"
+                current[section].pop(key)
+        assert current == stored
 
 
 def test_a_later_field_enters_the_id_where_it_acts():
@@ -60,3 +68,13 @@ def test_a_later_field_enters_the_id_where_it_acts():
     assert case_id(**tracker) == case_id(**tracker, **{"optical_gain.max_gain_drop": 0.5})
     assert case_id(**psf) != case_id(**psf, **{"optical_gain.max_gain_drop": 0.5})
     assert case_id(**tracker) != case_id(**tracker, **{"optical_gain.gain_max": 2.0})
+
+
+def test_the_pyramid_kernel_enters_the_id_only_when_chosen():
+    """``pyramid_kernel: numba`` (round-off apart from numpy) gives new ids; the default keeps
+    the ids of the cases computed before the option existed."""
+    spec = {"name": "t", "base": "demo", "set": {"run.duration": "0.5 s"}}
+    (default,) = expand_cases(*load_spec(spec))
+    (numpy,) = expand_cases(*load_spec({**spec, "pyramid_kernel": "numpy"}))
+    (numba,) = expand_cases(*load_spec({**spec, "pyramid_kernel": "numba"}))
+    assert default.case_id == numpy.case_id != numba.case_id

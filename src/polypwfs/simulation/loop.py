@@ -236,6 +236,7 @@ def build(
     progress: Callable[[str, int, int], None] | None = None,
     n_threads: int | None = None,
     fft_backend: str | None = None,
+    kernel: str | None = None,
 ) -> AOSystem:
     """Build an :class:`AOSystem` from a validated configuration.
 
@@ -243,11 +244,12 @@ def build(
     ``n_threads`` sizes the pyramid's thread pool (default: the cores, at most 8); the
     pyramid's partial sums are added per thread, so results are bit-identical only between
     runs with the same ``n_threads``; likewise ``fft_backend`` (default: the first installed, see
-    :func:`polypwfs.optics.fourier.resolve_fft_backend`). BLAS runs single-threaded throughout (see
-    :data:`BLAS_THREADS`).
+    :func:`polypwfs.optics.fourier.resolve_fft_backend`) and the pyramid's elementwise ``kernel``
+    (default: Numba when installed, :func:`polypwfs.wfs.kernels.resolve_kernel`); they agree to
+    round-off. BLAS runs single-threaded throughout (see :data:`BLAS_THREADS`).
     """
     with threadpool_limits(limits=BLAS_THREADS, user_api="blas"):
-        return _build(config, progress, n_threads, fft_backend)
+        return _build(config, progress, n_threads, fft_backend, kernel)
 
 
 def _build(
@@ -255,6 +257,7 @@ def _build(
     progress: Callable[[str, int, int], None] | None,
     n_threads: int | None = None,
     fft_backend: str | None = None,
+    kernel: str | None = None,
 ) -> AOSystem:
     t_start = _time.perf_counter()
     timings: dict[str, float] = {}
@@ -289,6 +292,7 @@ def _build(
         precision=pyr_cfg.precision,
         n_threads=n_threads,
         fft_backend=fft_backend,
+        kernel=kernel,
         **pyramid_optics(pyr_cfg),
     )
     detector = build_detector(

@@ -80,14 +80,17 @@ def build_config(case_config, reference):
         return case_config
 
 
-def group_key(config, n_threads: int, fft: str) -> str:
-    """Content hash of a built system: its configuration (name aside), the pyramid's threads and
-    FFT library, the engine and package versions."""
+def group_key(config, n_threads: int, fft: str, kernel: str = "numpy") -> str:
+    """Content hash of a built system: its configuration (name aside), the pyramid's threads,
+    FFT library and elementwise kernel (named only when not numpy's), the engine and package
+    versions."""
     from .. import __version__
 
     data = config.to_dict()
     data.pop("name", None)
-    payload = json.dumps({"config": data, "threads": n_threads, "fft": fft, "engine": ENGINE_VERSION, "version": __version__}, sort_keys=True)
+    extra = {"kernel": kernel} if kernel != "numpy" else {}
+    payload = json.dumps({"config": data, "threads": n_threads, "fft": fft, "engine": ENGINE_VERSION, "version": __version__, **extra},
+                         sort_keys=True)
     return hashlib.sha256(payload.encode()).hexdigest()[:20]
 
 
@@ -149,7 +152,8 @@ def _system_for(info: dict) -> tuple[Any, bool, str | None]:
     system, size, warning = _load_system(path)
     built = system is None
     if built:
-        system = build(validate_config(info["config"]), n_threads=info["threads"], fft_backend=info["fft"])
+        system = build(validate_config(info["config"]), n_threads=info["threads"], fft_backend=info["fft"],
+                       kernel=info.get("kernel", "numpy"))
         data = pickle.dumps(system, protocol=pickle.HIGHEST_PROTOCOL)
         size = len(data)
         try:
@@ -554,8 +558,9 @@ def _compute(spec, root, todo, out, cache_dir, client, workers, scheduler, emit,
         if spec.task != "loop":
             break
         cfg = build_config(case.config, reference)
-        key = group_key(cfg, threads, fft)
-        groups.setdefault(key, {"key": key, "config": cfg.to_dict(explicit=True), "threads": threads, "fft": fft, "cache": str(cache_dir),
+        key = group_key(cfg, threads, fft, spec.pyramid_kernel)
+        groups.setdefault(key, {"key": key, "config": cfg.to_dict(explicit=True), "threads": threads, "fft": fft,
+                                "kernel": spec.pyramid_kernel, "cache": str(cache_dir),
                                 "path": str(cache_dir / "systems" / f"{key}.pkl")})
         members.setdefault(key, []).append(case)
     cluster_s = 0.0

@@ -96,6 +96,7 @@ class SweepSpec(BaseModel):
     task: str = "loop"
     threads_per_case: int = Field(1, ge=1, le=64)
     fft_backend: str | None = None
+    pyramid_kernel: Literal["numpy", "numba"] = "numpy"
     retries: int = Field(2, ge=0, le=20)
 
     @model_validator(mode="after")
@@ -361,6 +362,9 @@ def expand_cases(spec: SweepSpec, root: Path | None = None) -> list[Case]:
                     "config": identity_config(case_cfg), "task": spec.task, "params": params,
                     "step": spec.hooks.step, "save": sorted(set(spec.save)),
                     "threads": spec.threads_per_case, "fft": fft_backend(spec), "engine": ENGINE_VERSION,
+                    # the compiled kernel (round-off apart from numpy's) enters only where chosen,
+                    # so the ids of the cases computed before it existed are kept
+                    **({"kernel": spec.pyramid_kernel} if spec.pyramid_kernel != "numpy" else {}),
                 })
                 case_id = hashlib.sha256(ident.encode()).hexdigest()[:20]
                 index = tuple(gi) + ((zi,) if spec.zip else ()) + (r,)

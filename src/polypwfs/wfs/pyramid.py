@@ -43,6 +43,8 @@ import numpy as np
 
 from ..optics.fourier import centred_coordinates, planned_fft, resolve_fft_backend
 from ..optics.glass import prism_stack_deviation
+from . import kernels as _kernels
+from .kernels import resolve_kernel
 
 __all__ = [
     "Pyramid",
@@ -288,6 +290,11 @@ class Pyramid:
         FFT library (:data:`polypwfs.optics.fourier.FFT_BACKENDS`): ``"pyfftw"``, ``"ducc0"``,
         ``"mkl_fft"`` or ``"scipy"``; default (``None`` or ``"auto"``): the fastest installed
         (pyFFTW, then scipy.fft; docs/pyramid.md). Results agree to single-precision round-off.
+    kernel : {"numpy", "numba"}, optional
+        Implementation of the elementwise steps between the transforms (tilts, mask factors,
+        the sum of ``|.|^2`` over the modulation points; :mod:`polypwfs.wfs.kernels`); default
+        (``None`` or ``"auto"``): Numba when installed (the ``jit`` extra), else numpy. Results
+        agree to round-off.
     glass, apex_angle, second_glass, second_apex_angle : optional
         Glass of the pyramid faces and their apex (base) angle [rad]; a second glass with an
         opposed apex makes a double pyramid. The pupil-image separation then follows the faces'
@@ -320,6 +327,7 @@ class Pyramid:
         precision: str = "single",
         n_threads: int | None = None,
         fft_backend: str | None = None,
+        kernel: str | None = None,
         glass: str | None = None,
         apex_angle: float = 0.0,
         second_glass: str | None = None,
@@ -352,6 +360,7 @@ class Pyramid:
             raise ValueError(f"flattening: must be in (0, 1], got {flattening}")
 
         self.fft_backend = resolve_fft_backend(fft_backend)
+        self.kernel = resolve_kernel(kernel)
         self.geometry = PyramidGeometry(n_res, n_pixels, samples_per_pixel, pupil_separation)
         self.pupil = pupil
         self.wavelengths = wavelengths
@@ -482,7 +491,10 @@ class Pyramid:
         # table is not kept: mx is applied to the row group's transform, then the y tilt.
         n_items = lam_index.size
         self._mask_y = mask_y.astype(self._complex)  # (n_items, M) [point, u_y]
-        if n_items * x.size * m * np.dtype(self._complex).itemsize <= MASK_MEMORY_BUDGET:
+        if self.kernel == "numba":  # the compiled kernel forms the table's entries on the fly
+            self._tilt_mask = None
+            self._mask_x = mask_x.astype(self._complex)
+        elif n_items * x.size * m * np.dtype(self._complex).itemsize <= MASK_MEMORY_BUDGET:
             # [point, y, u_x]
             self._tilt_mask = (tilt_y_frac[:, :, None] * mask_x[:, None, :]).astype(self._complex)
             self._mask_x = None
@@ -664,9 +676,41 @@ class Pyramid:
         ws = self._workspace(n_batch)
         plan = self._plan(n_batch)
         acc = ws["acc"]  # (n_threads, n_batch, n_wl, M_x, 2 M_y): |.|^2, transposed, re/im still interleaved
-
-        m, n_res = self.geometry.n_focal, self.geometry.n_res
         kernels = [{k: self._kernel(t, k) for k in {e - s for _, _, s, e, _ in plan[t]}} for t in range(self._n_threads)]
+        if self.kernel == "numba":
+            inverse = self._inverse_compiled(fields, plan, acc, kernels)
+        else:
+            inverse = self._inverse_numpy(fields, plan, acc, kernels)
+        if self._pool is None:
+            inverse(0, None)
+        else:
+            list(self._pool.map(lambda t: inverse(t, None), range(self._n_threads)))
+        return self._reduce(plan, acc, ws)
+
+    def _inverse_compiled(self, fields, plan, acc, kernels):
+        """The per-thread loop of :meth:`_propagate` with the compiled elementwise steps
+        (:mod:`polypwfs.wfs.kernels`): the same operations as :meth:`_inverse_numpy`."""
+        m, n_res = self.geometry.n_focal, self.geometry.n_res
+        rows_times, outer_times, square_sum = _kernels.rows_times, _kernels.outer_times, _kernels.square_sum
+        tilt_x, tilt_y, mask_x, mask_y = self._tilt_x, self._tilt_y, self._mask_x, self._mask_y
+
+        def inverse(t: int, _items) -> None:
+            mine = acc[t]
+            for b, lam, s, e, first in plan[t]:
+                kern = kernels[t][e - s]
+                rows_times(fields[b, lam][None], tilt_x[s : s + 1], kern.rows_in[:, :, :n_res])
+                kern.rows()
+                outer_times(kern.rows_out[0, :, :m], tilt_y[s:e], mask_x[s:e], kern.cols_in[:, :n_res, :])
+                kern.cols()
+                rows_times(kern.cols_out_t[:, :, :m], mask_y[s:e], kern.focal)
+                kern.inverse()
+                square_sum(kern.focal.view(self._real), mine[b, lam], first)  # |.|^2 on (re, im)
+
+        return inverse
+
+    def _inverse_numpy(self, fields, plan, acc, kernels):
+        """The per-thread loop of :meth:`_propagate` with numpy's elementwise operations."""
+        m, n_res = self.geometry.n_focal, self.geometry.n_res
 
         def inverse(t: int, _items) -> None:
             mine = acc[t]
@@ -701,11 +745,11 @@ class Pyramid:
                 for plane in rest:
                     target += plane
 
-        if self._pool is None:
-            inverse(0, None)
-        else:
-            list(self._pool.map(lambda t: inverse(t, None), range(self._n_threads)))
+        return inverse
 
+    def _reduce(self, plan, acc, ws) -> np.ndarray:
+        """Sum the threads' partial sums and bin them into detector pixels."""
+        m = self.geometry.n_focal
         # sum the threads' partial sums and bin sps x sps samples into a pixel (along x a
         # pixel is 2 sps interleaved floats), one (batch, wavelength) pair per task
         owners: dict[tuple[int, int], list[int]] = {}
@@ -717,6 +761,15 @@ class Pyramid:
         sps = self.geometry.samples_per_pixel
         ny, nx = self.detector_shape
         out = ws["out"]
+
+        if self.kernel == "numba":
+            def bin_sum(_t: int, items: range) -> None:
+                for i in items:
+                    (b, lam), threads = pairs[i]
+                    _kernels.bin_sum(tuple(acc[t, b, lam] for t in threads), sps, out[b, lam])
+
+            self._map(bin_sum, len(pairs))
+            return out.copy()
 
         def reduce(t: int, items: range) -> None:
             for i in items:
@@ -811,6 +864,7 @@ class Pyramid:
         return state
 
     def __setstate__(self, state: dict) -> None:
+        state.setdefault("kernel", "numpy")  # pickled before the compiled kernels existed
         self.__dict__.update(state)
         if self._n_threads > 1:
             self._pool = ThreadPoolExecutor(self._n_threads)
