@@ -105,22 +105,3 @@ def test_resolve_kernel_errors(monkeypatch):
     with pytest.raises(ValueError, match=r"kernel: 'numba' is not installed"):
         resolve_kernel("numba")
 
-
-def test_compiled_plan_balances_threads_within_one_point():
-    """With the compiled kernel a row group on a thread boundary is split: the threads' shares
-    of modulation points differ by at most one, every point is computed exactly once, and each
-    thread's first block of a wavelength is marked to overwrite its accumulator."""
-    pupil, _, _ = disc(80)
-    pyr = Pyramid(pupil, np.array([0.9e-6, 1.25e-6, 1.65e-6]), n_pixels=40, modulation=3.0, kernel="numba", n_threads=2)
-    plan = pyr._plan(2)
-    for b in range(2):
-        points = sorted(p for blocks in plan for bb, _, s, e, _ in blocks if bb == b for p in range(s, e))
-        assert points == list(range(pyr.modulation_counts.sum()))
-    counts = [sum(e - s for _, _, s, e, _ in blocks) for blocks in plan]
-    assert abs(counts[0] - counts[1]) <= 1, counts
-    for blocks in plan:
-        seen = set()
-        for b, lam, s, e, first in blocks:
-            assert first == ((b, lam) not in seen)
-            assert set(pyr._group_lam[s:e]) == {lam}
-            seen.add((b, lam))

@@ -644,31 +644,9 @@ class Pyramid:
         row_cost = g.n_res * n_fft * np.log2(n_fft)  # FFT operation counts
         point_cost = m * n_fft * np.log2(n_fft) + 2 * m * m * np.log2(m)
         units = [(b, int(s), int(e)) for b in range(n_batch) for s, e in self._row_groups]
-        by_point = self.kernel == "numba" and self._n_threads > 1
-        if by_point:
-            # point by point: a row group on a boundary between threads is split, each part
-            # paying its row transforms, which balances the threads within one point (whole
-            # groups left them 4% apart at the paper's configuration). Only with the compiled
-            # kernel, whose results have no earlier plan to stay bit-identical with.
-            units = [(b, p, p + 1) for b, s, e in units for p in range(s, e)]
-            sizes = np.diff(self._row_groups, axis=1)[:, 0]
-            share = np.repeat(row_cost / sizes, sizes)  # each point's share of its rows
-            cost = np.tile(share + point_cost, n_batch)
-        else:
-            cost = np.array([row_cost + (e - s) * point_cost for _, s, e in units])
+        cost = np.array([row_cost + (e - s) * point_cost for _, s, e in units])
         middle = np.cumsum(cost) - cost / 2
         owner = np.minimum((middle / cost.sum() * self._n_threads).astype(int), self._n_threads - 1)
-        if by_point:  # consecutive points of one row group and one thread: one block again
-            group_of = np.searchsorted(self._row_groups[:, 1], [s0 for _, s0, _ in units], side="right")
-            merged: list[tuple[int, int, int]] = []
-            merged_owner: list[int] = []
-            for i, (b, s0, e0) in enumerate(units):
-                if i and merged_owner[-1] == owner[i] and merged[-1][0] == b and group_of[i] == group_of[i - 1]:
-                    merged[-1] = (b, merged[-1][1], e0)
-                else:
-                    merged.append((b, s0, e0))
-                    merged_owner.append(int(owner[i]))
-            units, owner = merged, np.array(merged_owner)
         plan = []
         for t in range(self._n_threads):
             blocks, seen = [], set()
