@@ -60,4 +60,5 @@ save:
 - psd
 task: loop
 threads_per_case: 1
+pyramid_kernel: numpy
 retries: 2
