@@ -131,6 +131,11 @@ class SweepSpec(BaseModel):
 
             if self.fft_backend not in FFT_BACKENDS:
                 raise ValueError(f"fft_backend: must be one of {', '.join(FFT_BACKENDS)} (got {self.fft_backend!r})")
+        if self.pyramid_kernel == "numba":
+            from ..wfs.kernels import numba_available
+
+            if not numba_available():  # refused here, not in every case on the workers
+                raise ValueError("pyramid_kernel: 'numba' is not installed (pip install 'polypwfs[jit]'), use 'numpy'")
         if self.task == "loop" and any(a.startswith(TASK_PREFIX) for a in self.axes):
             bad = next(a for a in self.axes if a.startswith(TASK_PREFIX))
             raise ValueError(f"grid.{bad}: task parameters need a task other than 'loop'")
