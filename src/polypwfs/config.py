@@ -710,7 +710,9 @@ def load_config(path: str | Path) -> SystemConfig:
     """Load a YAML configuration file, or a preset name (``"demo"``, ``"keck2-paper"``).
 
     A file must say what it starts from: ``preset: <name>`` (merged with :func:`merge_config`)
-    or ``preset: none`` (the documented defaults of the section classes). A file without a
+    or ``preset: none`` (the documented defaults of the section classes), unless it writes every
+    field of every section (a stored configuration: the ``config`` attribute of telemetry or of
+    a sweep case, saved as YAML), which is read back as it is. Any other file without a
     ``preset`` key, an empty file, a directory, a binary file and invalid YAML are refused with
     a one-line :class:`ConfigError`; nothing is ever filled in silently.
     """
@@ -743,6 +745,8 @@ def load_config(path: str | Path) -> SystemConfig:
         data = {}
     if not isinstance(data, dict):
         raise ConfigError(f"config: {str(p)!r} must be a YAML mapping (section: values), got {type(data).__name__}")
+    if "preset" not in data and _is_full_dump(data):
+        return validate_config(data, dump=True)  # a stored configuration: every field is written
     if "preset" not in data:
         raise ConfigError(
             f"config: {str(p)!r} has no 'preset:' key; start it with 'preset: <name>' ({presets}) or "
@@ -754,6 +758,19 @@ def load_config(path: str | Path) -> SystemConfig:
     if not isinstance(base, str) or base not in list_presets():
         raise ConfigError(f"preset: unknown preset {base!r} (available: {presets}, or {NO_PRESET})")
     return validate_config(merge_config(_preset_data(base), data))
+
+
+def _is_full_dump(data: Mapping[str, Any]) -> bool:
+    """Whether ``data`` writes every field of every section, as :meth:`SystemConfig.to_yaml` does
+    (the ``config`` attribute of telemetry and of a sweep case): such a file fills nothing in, so
+    it needs no ``preset`` key and is read back with ``validate_config(..., dump=True)``."""
+
+    def same_keys(have: Any, want: Any) -> bool:
+        if not isinstance(want, dict):
+            return True
+        return isinstance(have, dict) and set(have) == set(want) and all(same_keys(have[k], want[k]) for k in want)
+
+    return same_keys(dict(data), SystemConfig().to_dict())
 
 
 def merge_config(

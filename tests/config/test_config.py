@@ -162,3 +162,19 @@ def test_a_full_dump_validates_back_to_the_same_configuration():
         assert validate_config(cfg.to_dict(), dump=True) == cfg
     with pytest.raises(ConfigError, match="layers: used only when profile is 'custom'"):
         validate_config(load_preset("demo").to_dict())
+
+
+def test_a_stored_configuration_file_loads_without_a_preset_key(tmp_path):
+    """A case's or telemetry's ``config`` attribute saved as YAML (every field written) reruns as
+    it is; remove one field and it is a user's partial file again, which must name a preset."""
+    import yaml
+
+    cfg = load_preset("keck2-limiting-magnitude").updated(**{"atmosphere.r0": 0.16, "source.magnitude": 12.5})
+    path = tmp_path / "case.yaml"
+    path.write_text(cfg.to_yaml())
+    assert load_config(path) == cfg
+    data = yaml.safe_load(cfg.to_yaml())
+    del data["run"]["psf_every"]
+    path.write_text(yaml.safe_dump(data))
+    with pytest.raises(ConfigError, match="has no 'preset:' key"):
+        load_config(path)

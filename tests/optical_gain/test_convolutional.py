@@ -122,6 +122,21 @@ def test_fast_gains_equal_signal_space_gains(system):
     assert np.all(fast[:, 0] < fast[:, 1]) and np.all(fast[0] < fast[1])
 
 
+def test_reused_gain_functionals_give_the_gains_of_each_new_psf(system):
+    """Calibration side computed once (PSFGains' cache) vs recomputed: the same gains, bit for bit,
+    for two different sky PSFs in turn (nothing of the first PSF leaks into the second)."""
+    model, maps, spectra = system["model"], system["maps"], system["spectra"]
+    fitting = FittingErrorPSF(system["pupil"], D, PITCH, 25.0, "square")
+    functionals = model.gain_functionals(maps, spectra=spectra)
+    for r0 in (0.1, 0.3):
+        psf = fitting.psf(np.array([r0])[:, None], WAVELENGTHS[None, :], **model.psf_sampling)[0]
+        fresh = model.optical_gains(psf, maps, spectra=spectra)
+        np.testing.assert_array_equal(model.optical_gains(psf, maps, functionals=functionals), fresh)
+    assert not np.allclose(model.optical_gains(
+        fitting.psf(np.array([[0.1]]), WAVELENGTHS[None, :], **model.psf_sampling)[0], maps, functionals=functionals),
+        fresh)
+
+
 def test_gains_on_fitting_error_screens_match_end_to_end(system, fitting_error_screens):
     """End-to-end push-pull around 8 fitting-error screens vs the model with their long-exposure PSF.
 

@@ -78,7 +78,7 @@ stated wavelength; focal coordinates in lambda/D; PSFs in Strehl units or normal
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import numpy as np
 import scipy.fft as sfft
@@ -93,10 +93,28 @@ __all__ = [
     "fitting_error_psd",
     "FittingErrorPSF",
     "ConvolutionalPyramid",
+    "GainFunctionals",
     "optical_gain",
 ]
 
 Cutoff = Literal["square", "circular"]
+
+
+class GainFunctionals(NamedTuple):
+    """The calibration side of :meth:`ConvolutionalPyramid.optical_gains` (its ``Q_i`` and norms).
+
+    ``g_i(sky) = Re sum_u TF_sky(u) Q_i(u) / ||s_cal,i||^2 x eta_cal / eta_sky`` on the half focal
+    plane ``u_x >= 0``; everything here depends on the calibration PSF and the modes only.
+    """
+
+    q_real: np.ndarray
+    """Re Q, shape (n_wavelength, n_mode, n_f (half + 1)), C-contiguous."""
+    q_imag: np.ndarray
+    """Im Q, same shape."""
+    norm: np.ndarray
+    """``||s_cal,i||^2`` per wavelength and mode, shape (n_wavelength, n_mode) [per rad^2]."""
+    eta_cal: np.ndarray
+    """Footprint fraction of the calibration PSF per wavelength, shape (n_wavelength,)."""
 
 _CIRCLE_SUBSAMPLES = 16
 """Sub-samples per axis of the frequency cells cut by a circular correction band."""
@@ -796,6 +814,7 @@ class ConvolutionalPyramid:
         *,
         spectra: np.ndarray | None = None,
         batch: int = 32,
+        functionals: "GainFunctionals | None" = None,
     ) -> np.ndarray:
         """Optical gains ``g_i = <IM_sky,i, IM_cal,i> / ||IM_cal,i||^2`` of the model, for many PSFs.
 
@@ -817,30 +836,71 @@ class ConvolutionalPyramid:
             Precomputed :meth:`mode_spectra` of ``modes``.
         batch : int
             Modes per batch of transforms.
+        functionals : GainFunctionals, optional
+            :meth:`gain_functionals` of the same ``modes`` and ``psf_cal``, computed once and
+            reused: they depend on the calibration only, so a loop that asks for the gains of a
+            new long-exposure PSF at every update (:class:`~polypwfs.optical_gain.lut.PSFGains`)
+            pays only for the sky PSF's transfer functions and one product per wavelength.
+            ``modes``, ``psf_cal``, ``spectra`` and ``batch`` are then not used.
 
         Returns
         -------
         ndarray, shape (..., n_wavelength, n_mode)
         """
-        modes = np.asarray(modes)
-        spectra = self.mode_spectra(modes) if spectra is None else spectra
-        tf_cal, eta_cal = self._response(self.diffraction_psf() if psf_cal is None else psf_cal)
+        if functionals is None:
+            functionals = self.gain_functionals(modes, psf_cal, spectra=spectra, batch=batch)
         tf_sky, eta_sky = self._response(psf_sky)  # (..., n_wl, n_f, n_f), (..., n_wl)
         lead = tf_sky.shape[:-3]
-        n_wl, n_f, n_mode = self.n_wavelengths, self.n_focal, modes.shape[0]
+        n_wl, n_f, n_mode = self.n_wavelengths, self.n_focal, functionals.norm.shape[-1]
         half = (n_f - 1) // 2
         n_half = n_f * (half + 1)
         sky = np.moveaxis(tf_sky[..., half:].reshape((-1, n_wl, n_half)), 1, 0)  # (n_wl, n_cond, n_half)
         gains = np.empty((n_wl, sky.shape[1], n_mode))
         for k in range(n_wl):
-            q, norm = self._gain_functional(k, tf_cal[k], float(eta_cal[k]), modes, spectra, batch)
             # Re(TF Q) = TF_r Q_r - TF_i Q_i, two real products over the half focal plane
             sky_r, sky_i = np.ascontiguousarray(sky[k].real), np.ascontiguousarray(sky[k].imag)
-            num = sky_r @ np.ascontiguousarray(q.real).T - sky_i @ np.ascontiguousarray(q.imag).T
-            gains[k] = num / norm
+            num = sky_r @ functionals.q_real[k].T - sky_i @ functionals.q_imag[k].T
+            gains[k] = num / functionals.norm[k]
         gains = np.moveaxis(gains, 0, 1).reshape(lead + (n_wl, n_mode))
         # Q was built with the calibration normalisation; on sky the signals divide by eta_sky
-        return gains * (eta_cal / eta_sky)[..., None]
+        return gains * (functionals.eta_cal / eta_sky)[..., None]
+
+    def gain_functionals(
+        self,
+        modes: np.ndarray,
+        psf_cal: np.ndarray | None = None,
+        *,
+        spectra: np.ndarray | None = None,
+        batch: int = 32,
+    ) -> "GainFunctionals":
+        """The calibration side of :meth:`optical_gains`: ``Q_i`` and ``||s_cal,i||^2`` per wavelength.
+
+        Parameters
+        ----------
+        modes : ndarray, shape (n_mode, n_res, n_res)
+            Unit-rms modal maps.
+        psf_cal : ndarray, optional
+            Calibration PSF; :meth:`diffraction_psf` by default.
+        spectra : ndarray, shape (n_mode, n_f, n_f), optional
+            Precomputed :meth:`mode_spectra` of ``modes``.
+        batch : int
+            Modes per batch of transforms.
+
+        Returns
+        -------
+        GainFunctionals
+            ``2 n_wavelength n_mode n_f (n_f + 1) / 2`` floats (8 bytes each).
+        """
+        modes = np.asarray(modes)
+        spectra = self.mode_spectra(modes) if spectra is None else spectra
+        tf_cal, eta_cal = self._response(self.diffraction_psf() if psf_cal is None else psf_cal)
+        q_real, q_imag, norm = [], [], []
+        for k in range(self.n_wavelengths):
+            q, n = self._gain_functional(k, tf_cal[k], float(eta_cal[k]), modes, spectra, batch)
+            q_real.append(np.ascontiguousarray(q.real))
+            q_imag.append(np.ascontiguousarray(q.imag))
+            norm.append(n)
+        return GainFunctionals(np.stack(q_real), np.stack(q_imag), np.stack(norm), np.asarray(eta_cal, float))
 
     def _gain_functional(
         self, k: int, tf_cal: np.ndarray, eta: float, modes: np.ndarray, spectra: np.ndarray, batch: int

@@ -519,6 +519,7 @@ class PSFGains:
         self.pupil = np.asarray(pupil, float)
         self.model = FittingErrorGains(config, np.asarray(wavelengths, float), basis=basis)
         self.band_matrix = np.asarray(average, float)  # (n_band, n_wavelength)
+        self._functionals = None
 
     @classmethod
     def from_system(cls, system) -> "PSFGains":
@@ -546,7 +547,12 @@ class PSFGains:
         ``psf``: mean PSF of an :meth:`accumulator`, shape (n_wavelength, n_f, n_f).
         """
         m = self.model
-        return m.model.optical_gains(psf, m.maps, spectra=m.spectra)
+        if getattr(self, "_functionals", None) is None:  # the calibration side, once (ConvolutionalPyramid.gain_functionals)
+            self._functionals = m.model.gain_functionals(m.maps, spectra=m.spectra)
+        return m.model.optical_gains(psf, m.maps, functionals=self._functionals)
+
+    def __getstate__(self) -> dict:
+        return {**self.__dict__, "_functionals": None}  # recomputed where needed, not shipped
 
     def gains(self, psf: np.ndarray) -> np.ndarray:
         """Band optical gains, shape (n_band, n_mode) (photon-weighted mean over each band)."""
