@@ -238,6 +238,28 @@ def _study_record(out: Path, name: str, study, state: str, **extra) -> dict:
     return rec
 
 
+def _mark_incomplete(out: Path, study, size: str, rec: dict) -> None:
+    """A sweep study without a headline whose cases are partly on disk (a run interrupted, or
+    committed part by part): state ``incomplete``, ``cases`` the spec's count and
+    ``cases_committed`` how many of them have their file, so the report says how far it got."""
+    from .studies import Study
+
+    if not isinstance(study, Study):
+        return
+    try:
+        from .sweep import expand_cases, load_spec
+
+        spec, root = load_spec(study.spec(size))
+        ids = [c.case_id for c in expand_cases(spec, root)]
+    except Exception:  # a spec this version cannot expand: the record stays as it is
+        return
+    cases = _sweep_dir(out, study) / "cases"
+    done = sum((cases / f"{i}.nc").exists() for i in ids)
+    if 0 < done < len(ids):
+        rec.update(state="incomplete", cases=len(ids), cases_committed=done, computed=None, resumed=None,
+                   failed_cases=None, wall_s=None, error=f"{done} of {len(ids)} cases on disk")
+
+
 def _one_line(exc: BaseException) -> str:
     text = str(exc).strip().splitlines()
     return f"{type(exc).__name__}: {text[0] if text else ''}".rstrip(": ")
@@ -401,6 +423,9 @@ def judge_all(out: Path, records: dict[str, dict]) -> dict[str, dict]:
                          for s in studies}
             v = judge(c, headlines)
             v.notes = list(v.notes) + [f"study {s}: {e}" for s, e in failed.items()]
+            v.notes += [f"study {s} is incomplete: {records[s]['cases_committed']} of {records[s]['cases']} cases "
+                        f"on disk; `polypwfs reproduce --out DIR --only {s}` resumes it"
+                        for s in studies if records.get(s, {}).get("state") == "incomplete"]
         verdicts[cid] = {
             "title": title, "paper": c.paper if c else "", "studies": list(studies),
             "thresholds": c.thresholds if c else "", **_jsonable(v.to_dict()),
@@ -515,7 +540,9 @@ def reproduce(
         The content of ``verdicts.json``: ``claims`` (id -> title, paper, studies, thresholds,
         status, numbers, notes), ``beyond`` (study -> title, issue, status, rows, notes, goals:
         id -> text, source, rule, status, numbers, notes), ``studies`` (name -> state, error,
-        wall time, case counts, files; the paper's then those beyond it), ``size``,
+        wall time, case counts, files; the paper's then those beyond it; a sweep study not run
+        this time whose cases are only partly on disk is ``incomplete``, with ``cases`` and
+        ``cases_committed``, and its claims say so in their notes), ``size``,
         ``version``, ``commit``, ``created``, ``wall_s``, ``failed`` (the studies that failed).
 
     Raises
@@ -570,6 +597,9 @@ def reproduce(
                       wall_s=records[name].get("run_s")))
 
     records = {name: records[name] for name in run_order}  # the report lists them in run order
+    for name, rec in records.items():
+        if name in studies and rec["state"] == "skipped" and not rec.get("headline"):
+            _mark_incomplete(out, studies[name], size, rec)
     doc = {
         "size": size, "version": __version__, "commit": _git_commit(), "created": _now(),
         "wall_s": round(time.perf_counter() - t_start, 3),
@@ -632,7 +662,7 @@ figure img{width:100%;height:auto;border:1px solid var(--line);border-radius:6px
 figcaption{font-size:12.5px;color:var(--muted);margin-top:4px}
 .empty{color:var(--muted);font-style:italic;font-size:13.5px}
 .state-failed{color:#c62828;font-weight:600}.state-done,.state-resumed{color:#1a7f37}
-.state-not-run,.state-skipped{color:#6b7280}
+.state-not-run,.state-skipped{color:#6b7280}.state-incomplete{color:#b35900;font-weight:600}
 footer{margin-top:40px;color:var(--muted);font-size:12.5px}
 tr.sub td{background:var(--soft);font-weight:600;color:var(--muted);font-size:12.5px;letter-spacing:.3px}
 .goal{margin:0 0 8px}.goal .text{font-weight:600}.goal .source{color:var(--muted);font-size:12px}

@@ -190,6 +190,22 @@ def test_only_runs_the_named_study_and_still_judges_the_others(tmp_path, fake, c
     assert doc["claims"]["H1"]["status"] == "reproduced" and doc["claims"]["H2"]["status"] == "not run"
 
 
+def test_a_partly_computed_sweep_not_run_this_time_is_reported_incomplete(tmp_path, fake, client):
+    """Cases committed part by part (a long study resumed over sessions): the report counts
+    them and the claim's notes say how to resume, instead of a bare "skipped"/"not run"."""
+    rep.reproduce(tmp_path, size="ci", client=client, only="fake_sweep")
+    (tmp_path / "fake_sweep" / "headline.json").unlink()
+    sorted((tmp_path / "fake_sweep" / "cases").glob("*.nc"))[0].unlink()  # 2 of 3 cases left
+    doc = rep.reproduce(tmp_path, size="ci", client=client, only="fake_fn")
+    rec = doc["studies"]["fake_sweep"]
+    assert rec["state"] == "incomplete" and rec["cases"] == 3 and rec["cases_committed"] == 2
+    assert doc["claims"]["H1"]["status"] == "not run"
+    assert any("fake_sweep is incomplete: 2 of 3 cases" in n and "--only fake_sweep" in n for n in doc["claims"]["H1"]["notes"])
+    page = (tmp_path / "index.html").read_text()
+    assert "state-incomplete" in page and "2 of 3 cases on disk" in page
+    assert doc["studies"]["fake_fn"]["state"] == "done"  # a study without cases is never "incomplete"
+
+
 def _section(page: str, cid: str) -> str:
     m = re.search(rf'<section class="claim" id="{cid}">(.*?)</section>', page, re.S)
     assert m, f"no section for {cid}"
