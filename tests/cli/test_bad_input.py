@@ -161,6 +161,12 @@ ARGS = [
     ("track bad method", ["track", "{tel}", "--method", "ols"], ["--method", "'lsq' or 'tls'"]),
     ("track window in kg", ["track", "{tel}", "--window", "5 kg"], ["--window", "mass", "time [s]"]),
     ("track window too short", ["track", "{tel}", "--window", "2ms"], ["--window", "allowed 8 to 40"]),
+    ("study --partial with no case", ["study", "og_curves", "--out", "{tmp}/o", "--partial"],
+     ["--partial", "no finished case of og_curves", "/o/cases"]),
+    ("study --partial of a function study", ["study", "star_colour", "--out", "{tmp}/o", "--partial"],
+     ["--partial", "star_colour is not a sweep"]),
+    ("study --partial with workers", ["study", "og_curves", "--out", "{tmp}/o", "--partial", "--workers", "2"],
+     ["--partial runs no case"]),
 ]
 
 

@@ -206,6 +206,25 @@ def test_a_partly_computed_sweep_not_run_this_time_is_reported_incomplete(tmp_pa
     assert doc["studies"]["fake_fn"]["state"] == "done"  # a study without cases is never "incomplete"
 
 
+def test_partial_analyses_the_cases_on_disk_and_runs_none(tmp_path, fake, client):
+    """``Study.partial`` (``polypwfs study NAME --partial``): the cases there, the missing ones
+    NaN; its own files, never ``headline.json``; one line when there is nothing to analyse."""
+    study = FakeSweep("fake_sweep", _analyse, _plot)
+    with pytest.raises(ValueError, match=r"--partial: no finished case of fake_sweep \(ci size\)"):
+        study.partial(tmp_path, size="ci")
+    study.run(tmp_path, size="ci", client=client)
+    (tmp_path / "headline.json").unlink()
+    by_x = {int(json.loads(xr.open_dataset(f).attrs["coords"])["task.x"]): f for f in (tmp_path / "cases").glob("*.nc")}
+    by_x[3].unlink()  # 1 + 4 left
+    fake_tasks.CALLS.clear()
+    table, results = study.partial(tmp_path, size="ci")
+    assert fake_tasks.CALLS == []
+    assert table == {"partial": {"cases": 3, "done": 2}, "sum_y": 5.0}
+    assert int(results["status"].sum()) == 1
+    assert json.loads((tmp_path / "fake_sweep.partial.json").read_text()) == table
+    assert (tmp_path / "fake_sweep.partial.png").stat().st_size > 0 and not (tmp_path / "headline.json").exists()
+
+
 def _section(page: str, cid: str) -> str:
     m = re.search(rf'<section class="claim" id="{cid}">(.*?)</section>', page, re.S)
     assert m, f"no section for {cid}"

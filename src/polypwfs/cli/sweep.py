@@ -141,6 +141,8 @@ def register(app: typer.Typer) -> None:
         workers: int = workers_opt,
         scheduler: str = scheduler_opt,
         cache: Path = cache_opt,
+        partial: bool = typer.Option(False, "--partial", help="run no case: analyse the cases already in --out "
+                                     "(missing ones NaN) into NAME.partial.json and NAME.partial.png"),
     ) -> None:
         from ..io import write_json
         from ..studies import Study, get_study
@@ -155,6 +157,17 @@ def register(app: typer.Typer) -> None:
         if out is None:
             fail("--out: required (the folder of the study's cases and results)")
         check_output_dir(out, "--out")
+        if partial:
+            if not isinstance(study, Study):
+                fail(f"--partial: study {name} is not a sweep (it resumes through its own files); run it without --partial")
+            if workers is not None or scheduler is not None or cache is not None:
+                fail("--workers/--scheduler/--cache: --partial runs no case")
+            try:
+                table, _ = study.partial(out, size=size)
+            except ValueError as exc:
+                fail(str(exc))
+            sys.stdout.write(json.dumps(table, indent=1) + "\n")
+            return
         if not isinstance(study, Study):  # a function study: it runs here, resumable through its own files
             if workers is not None or scheduler is not None or cache is not None:
                 fail(f"--workers/--scheduler/--cache: study {name} is not a sweep; it runs in this process")

@@ -96,6 +96,49 @@ class Study:
         write_json(out / "headline.json", table)  # last: its presence marks a finished study
         return table, results
 
+    def partial(self, out: str | Path, *, size: str = "full", sweep_dir: str | Path | None = None):
+        """Analyse the cases already on disk without running any (a long study half-way).
+
+        The cases of the spec found in ``sweep_dir`` (default ``out``) ``/cases`` are assembled
+        as :func:`~polypwfs.sweep.engine.assemble_results` does (missing ones NaN, status 1)
+        and analysed; the table, with ``"partial": {"cases": N, "done": n}`` first, is written
+        to ``out/NAME.partial.json`` and the figure to ``out/NAME.partial.png``, never to
+        ``headline.json`` (whose presence marks a finished study). Returns ``(table, results)``.
+
+        Raises ValueError (one line) when no case of the spec is on disk, or when the analysis
+        cannot work on the cases there.
+        """
+        from ..io import atomic_path, write_json
+        from ..sweep import expand_cases, load_spec
+        from ..sweep.engine import assemble_results
+
+        out, sweep = Path(out), Path(sweep_dir or out)
+        spec, root = load_spec(self.spec(size))
+        cases = expand_cases(spec, root)
+        results = assemble_results(spec, cases, sweep)
+        done = int((results["status"] == 0).sum())
+        if done == 0:
+            raise ValueError(f"--partial: no finished case of {spec.name} ({size} size) in {sweep / 'cases'}")
+        try:
+            table = {"partial": {"cases": len(cases), "done": done}, **self.analyse(results)}
+        except (ValueError, KeyError, IndexError) as exc:
+            raise ValueError(f"--partial: {self.name} cannot be analysed on {done} of {len(cases)} cases ({exc})") from None
+        out.mkdir(parents=True, exist_ok=True)
+        if self.plot is not None:
+            import matplotlib
+
+            matplotlib.use("Agg")
+            import matplotlib.pyplot as plt
+
+            fig = self.plot(results)
+            fig.text(0.005, 0.005, f"partial: {done} of {len(cases)} cases", fontsize=8, color="#b35900",
+                     ha="left", va="bottom")
+            with atomic_path(out / f"{self.name}.partial.png") as tmp:
+                fig.savefig(tmp, dpi=110, format="png")
+            plt.close(fig)
+        write_json(out / f"{self.name}.partial.json", table)
+        return table, results
+
     def __call__(self, out: str | Path, *, size: str = "full", **kwargs) -> dict:
         """Run and return the study's table."""
         return self.run(out, size=size, **kwargs)[0]
