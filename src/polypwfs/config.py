@@ -38,6 +38,7 @@ import hashlib
 import json
 import types
 import typing
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
 from importlib import resources
@@ -79,6 +80,8 @@ __all__ = [
     "merge_config",
     "validate_config",
     "list_presets",
+    "LATER_FIELDS",
+    "LEGACY_VALUES",
 ]
 
 
@@ -702,6 +705,30 @@ def validate_config(data: dict[str, Any], *, dump: bool = False) -> SystemConfig
         raise ConfigError(_format_error(exc)) from None
 
 
+LATER_FIELDS: dict[str, Callable[[dict[str, Any]], bool]] = {
+    # the PSF-source compensator's loss-of-lock guard (0.1.0 after the og_tracking full run)
+    "optical_gain.max_gain_drop": lambda d: bool(d["optical_gain"]["compensation"]) and d["optical_gain"]["source"] == "psf",
+}
+"""Configuration fields added after studies were computed, each with the condition under which
+it acts on a case (given the case's ``to_dict()``).
+
+A sweep case's identity (:func:`polypwfs.sweep.spec.identity_config`) leaves such a field out
+while it cannot act, so that adding a field to the configuration keeps the ids of the finished
+cases it does not touch: ``polypwfs reproduce`` skips them instead of recomputing hours of
+studies. Where the field acts, it is part of the identity and the case is recomputed. A new
+field that can change existing cases' results is registered here with the exact condition and
+its :data:`LEGACY_VALUES` entry (docs/sweeps.md, "Case identity");
+``tests/sweep/test_case_identity.py`` checks that the committed full-size cases keep their ids.
+"""
+
+LEGACY_VALUES: dict[str, Any] = {
+    "optical_gain.max_gain_drop": 1.0,  # a fall of 100%: never (the gains are >= gain_min > 0), no guard
+}
+"""The value of each :data:`LATER_FIELDS` field that reproduces the behaviour from before it
+existed. A stored configuration written before the field (a telemetry file's or a sweep case's
+``config`` attribute) is read back with it (:func:`load_config`), so it reruns as it ran."""
+
+
 NO_PRESET = "none"
 """``preset: none`` in a file: every field not written takes the default documented in this module."""
 
@@ -746,7 +773,7 @@ def load_config(path: str | Path) -> SystemConfig:
     if not isinstance(data, dict):
         raise ConfigError(f"config: {str(p)!r} must be a YAML mapping (section: values), got {type(data).__name__}")
     if "preset" not in data and _is_full_dump(data):
-        return validate_config(data, dump=True)  # a stored configuration: every field is written
+        return validate_config(_with_legacy_fields(data), dump=True)  # a stored configuration
     if "preset" not in data:
         raise ConfigError(
             f"config: {str(p)!r} has no 'preset:' key; start it with 'preset: <name>' ({presets}) or "
@@ -763,14 +790,29 @@ def load_config(path: str | Path) -> SystemConfig:
 def _is_full_dump(data: Mapping[str, Any]) -> bool:
     """Whether ``data`` writes every field of every section, as :meth:`SystemConfig.to_yaml` does
     (the ``config`` attribute of telemetry and of a sweep case): such a file fills nothing in, so
-    it needs no ``preset`` key and is read back with ``validate_config(..., dump=True)``."""
+    it needs no ``preset`` key and is read back with ``validate_config(..., dump=True)``. A dump
+    written before a :data:`LATER_FIELDS` field existed lacks only that field; it counts too."""
+    later = {tuple(f.split(".")) for f in LATER_FIELDS}
 
-    def same_keys(have: Any, want: Any) -> bool:
+    def same_keys(have: Any, want: Any, path: tuple[str, ...]) -> bool:
         if not isinstance(want, dict):
             return True
-        return isinstance(have, dict) and set(have) == set(want) and all(same_keys(have[k], want[k]) for k in want)
+        if not isinstance(have, dict):
+            return False
+        missing = {k for k in set(want) - set(have) if path + (k,) not in later}
+        return not missing and set(have) <= set(want) and all(same_keys(have[k], want[k], path + (k,)) for k in have)
 
-    return same_keys(dict(data), SystemConfig().to_dict())
+    return same_keys(dict(data), SystemConfig().to_dict(), ())
+
+
+def _with_legacy_fields(data: Mapping[str, Any]) -> dict[str, Any]:
+    """``data`` with each missing :data:`LATER_FIELDS` field set to its :data:`LEGACY_VALUES`."""
+    out = {k: (dict(v) if isinstance(v, dict) else v) for k, v in data.items()}
+    for field in LATER_FIELDS:
+        section, name = field.split(".", 1)
+        if isinstance(out.get(section), dict) and name not in out[section]:
+            out[section][name] = LEGACY_VALUES[field]
+    return out
 
 
 def merge_config(

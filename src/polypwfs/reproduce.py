@@ -400,7 +400,7 @@ def _claim_order(cid: str) -> tuple[int, str]:
     return (int(cid[1:]) if cid[1:].isdigit() else 10**6, cid)
 
 
-def judge_all(out: Path, records: dict[str, dict]) -> dict[str, dict]:
+def judge_all(out: Path, records: dict[str, dict], size: str = "full") -> dict[str, dict]:
     """Every claim's verdict (H1-H14 and any other registered one) from ``OUT/NAME/headline.json``."""
     from .studies.claims import Verdict, judge
 
@@ -424,7 +424,7 @@ def judge_all(out: Path, records: dict[str, dict]) -> dict[str, dict]:
             v = judge(c, headlines)
             v.notes = list(v.notes) + [f"study {s}: {e}" for s, e in failed.items()]
             v.notes += [f"study {s} is incomplete: {records[s]['cases_committed']} of {records[s]['cases']} cases "
-                        f"on disk; `polypwfs reproduce --out DIR --only {s}` resumes it"
+                        f"on disk; `polypwfs reproduce --out DIR --size {size} --only {s}` resumes it"
                         for s in studies if records.get(s, {}).get("state") == "incomplete"]
         verdicts[cid] = {
             "title": title, "paper": c.paper if c else "", "studies": list(studies),
@@ -604,7 +604,7 @@ def reproduce(
         "size": size, "version": __version__, "commit": _git_commit(), "created": _now(),
         "wall_s": round(time.perf_counter() - t_start, 3),
         "failed": [n for n in run_order if records[n]["state"] == "failed"],
-        "studies": records, "claims": judge_all(out, records), "beyond": judge_beyond(out, records),
+        "studies": records, "claims": judge_all(out, records, size), "beyond": judge_beyond(out, records),
     }
     doc = _jsonable(doc)
     write_json(out / "verdicts.json", doc)

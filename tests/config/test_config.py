@@ -178,3 +178,31 @@ def test_a_stored_configuration_file_loads_without_a_preset_key(tmp_path):
     path.write_text(yaml.safe_dump(data))
     with pytest.raises(ConfigError, match="has no 'preset:' key"):
         load_config(path)
+
+
+def test_a_stored_configuration_from_before_a_later_field_reruns_as_it_ran(tmp_path):
+    """Dumps written before a LATER_FIELDS field existed (every committed og_tracking case lacks
+    optical_gain.max_gain_drop) load, with the field at its legacy value (the old behaviour);
+    every later field has one, and it is a valid value of the field."""
+    import yaml
+
+    from polypwfs.config import LATER_FIELDS, LEGACY_VALUES
+
+    assert set(LEGACY_VALUES) == set(LATER_FIELDS)
+    cfg = load_preset("keck2-limiting-magnitude")
+    for field in LATER_FIELDS:
+        section, name = field.split(".", 1)
+        data = yaml.safe_load(cfg.to_yaml())
+        del data[section][name]
+        path = tmp_path / "old.yaml"
+        path.write_text(yaml.safe_dump(data))
+        loaded = load_config(path)
+        assert getattr(getattr(loaded, section), name) == LEGACY_VALUES[field]
+        back = loaded.to_dict()
+        back[section][name] = getattr(getattr(cfg, section), name)
+        assert back == cfg.to_dict()  # nothing else changed
+    data = yaml.safe_load(cfg.to_yaml())
+    data["optical_gain"]["frobnicate"] = 1  # an unknown field is not a dump: the preset rule applies
+    path.write_text(yaml.safe_dump(data))
+    with pytest.raises(ConfigError, match="has no 'preset:' key"):
+        load_config(path)

@@ -132,6 +132,9 @@ def test_reused_gain_functionals_give_the_gains_of_each_new_psf(system):
         psf = fitting.psf(np.array([r0])[:, None], WAVELENGTHS[None, :], **model.psf_sampling)[0]
         fresh = model.optical_gains(psf, maps, spectra=spectra)
         np.testing.assert_array_equal(model.optical_gains(psf, maps, functionals=functionals), fresh)
+    with pytest.raises(ValueError, match="functionals: made for 2 wavelengths x 40 modes.*10 modes are given"):
+        model.optical_gains(psf, maps[:10], functionals=functionals)  # made for other modes: refused
+    assert model.gain_functionals_bytes(maps.shape[0]) == functionals.q_real.nbytes * 2 + functionals.norm.nbytes
     assert not np.allclose(model.optical_gains(
         fitting.psf(np.array([[0.1]]), WAVELENGTHS[None, :], **model.psf_sampling)[0], maps, functionals=functionals),
         fresh)

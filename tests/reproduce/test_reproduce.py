@@ -200,7 +200,7 @@ def test_a_partly_computed_sweep_not_run_this_time_is_reported_incomplete(tmp_pa
     rec = doc["studies"]["fake_sweep"]
     assert rec["state"] == "incomplete" and rec["cases"] == 3 and rec["cases_committed"] == 2
     assert doc["claims"]["H1"]["status"] == "not run"
-    assert any("fake_sweep is incomplete: 2 of 3 cases" in n and "--only fake_sweep" in n for n in doc["claims"]["H1"]["notes"])
+    assert any("fake_sweep is incomplete: 2 of 3 cases" in n and "--size ci --only fake_sweep" in n for n in doc["claims"]["H1"]["notes"])
     page = (tmp_path / "index.html").read_text()
     assert "state-incomplete" in page and "2 of 3 cases on disk" in page
     assert doc["studies"]["fake_fn"]["state"] == "done"  # a study without cases is never "incomplete"

@@ -160,3 +160,20 @@ def test_reset_seed_reseeds_turbulence_and_noise():
     np.testing.assert_array_equal(b.telemetry["c_band"].values, c.telemetry["c_band"].values)
     assert not np.array_equal(a.telemetry["c_band"].values, b.telemetry["c_band"].values)
     assert system.config.seed == 4
+
+
+def test_kept_psf_gain_model_weights_bands_with_the_star_after_a_reset():
+    """AOSystem.optical_gain_model() is kept across resets; its band weights A[b, j] (photons of
+    wavelength j in band b: the MKID's leakage weighted by the star) must follow a new spectral
+    type, as a fresh model's do (the reviewer's case: they kept the first star's, off by 0.008)."""
+    from polypwfs.optical_gain.lut import PSFGains
+
+    cfg = small(**{"pyramid.bands": ["J", "H"], "pyramid.wavelengths_per_band": 1, "detector.kind": "mkid",
+                   "source.spectral_type": "A0V", "source.magnitude": 9.0, "dm.n_modes": 40})
+    system = build(cfg)
+    first = system.optical_gain_model().band_matrix.copy()
+    system.reset(**{"source.spectral_type": "M5V"})
+    kept = system.optical_gain_model().band_matrix
+    fresh = PSFGains.from_system(system).band_matrix
+    np.testing.assert_allclose(kept, fresh, rtol=0, atol=1e-15)
+    assert np.max(np.abs(fresh - first)) > 1e-3  # the star's colour does move the weights

@@ -849,6 +849,11 @@ class ConvolutionalPyramid:
         """
         if functionals is None:
             functionals = self.gain_functionals(modes, psf_cal, spectra=spectra, batch=batch)
+        elif functionals.norm.shape[0] != self.n_wavelengths or (
+                modes is not None and functionals.norm.shape[1] != np.shape(modes)[0]):
+            raise ValueError(f"functionals: made for {functionals.norm.shape[0]} wavelengths x {functionals.norm.shape[1]} "
+                             f"modes, this model has {self.n_wavelengths} wavelengths"
+                             + (f" and {np.shape(modes)[0]} modes are given" if modes is not None else ""))
         tf_sky, eta_sky = self._response(psf_sky)  # (..., n_wl, n_f, n_f), (..., n_wl)
         lead = tf_sky.shape[:-3]
         n_wl, n_f, n_mode = self.n_wavelengths, self.n_focal, functionals.norm.shape[-1]
@@ -894,13 +899,19 @@ class ConvolutionalPyramid:
         modes = np.asarray(modes)
         spectra = self.mode_spectra(modes) if spectra is None else spectra
         tf_cal, eta_cal = self._response(self.diffraction_psf() if psf_cal is None else psf_cal)
-        q_real, q_imag, norm = [], [], []
-        for k in range(self.n_wavelengths):
-            q, n = self._gain_functional(k, tf_cal[k], float(eta_cal[k]), modes, spectra, batch)
-            q_real.append(np.ascontiguousarray(q.real))
-            q_imag.append(np.ascontiguousarray(q.imag))
-            norm.append(n)
-        return GainFunctionals(np.stack(q_real), np.stack(q_imag), np.stack(norm), np.asarray(eta_cal, float))
+        n_wl, n_mode, half = self.n_wavelengths, modes.shape[0], (self.n_focal - 1) // 2
+        q_real = np.empty((n_wl, n_mode, self.n_focal * (half + 1)))
+        q_imag = np.empty_like(q_real)
+        norm = np.empty((n_wl, n_mode))
+        for k in range(n_wl):  # filled in place: the peak is the result plus one wavelength's Q
+            q, norm[k] = self._gain_functional(k, tf_cal[k], float(eta_cal[k]), modes, spectra, batch)
+            q_real[k], q_imag[k] = q.real, q.imag
+        return GainFunctionals(q_real, q_imag, norm, np.asarray(eta_cal, float))
+
+    def gain_functionals_bytes(self, n_mode: int) -> int:
+        """Memory of :meth:`gain_functionals` for ``n_mode`` modes [bytes]."""
+        half = (self.n_focal - 1) // 2
+        return 8 * self.n_wavelengths * n_mode * (2 * self.n_focal * (half + 1) + 1)
 
     def _gain_functional(
         self, k: int, tf_cal: np.ndarray, eta: float, modes: np.ndarray, spectra: np.ndarray, batch: int

@@ -52,7 +52,7 @@ from ..optics.pupil import pupil_from_config
 from ..spectral.bands import get_band, resolve_bands
 from ..wfs.pyramid import Pyramid
 from ..wfs.sensor import default_wavelengths_per_band
-from .convolutional import ConvolutionalPyramid, Cutoff, FittingErrorPSF
+from .convolutional import ConvolutionalPyramid, Cutoff, FittingErrorPSF, GainFunctionals
 
 __all__ = [
     "MODEL_VERSION",
@@ -485,6 +485,12 @@ def band_edge_rms(
 
 
 # --------------------------------------------------------------------------- closed-loop PSF
+PSF_GAINS_CACHE_BYTES = 2 * 1024**3
+"""Cap on the calibration side that :class:`PSFGains` keeps between PSFs [bytes]
+(``ConvolutionalPyramid.gain_functionals``: 186 MB per simulated wavelength for the 500 modes
+and 215-sample focal grid of the paper's system)."""
+
+
 class PSFGains:
     """Optical gains from the closed-loop long-exposure PSF (the paper's "true" optical gains).
 
@@ -519,7 +525,7 @@ class PSFGains:
         self.pupil = np.asarray(pupil, float)
         self.model = FittingErrorGains(config, np.asarray(wavelengths, float), basis=basis)
         self.band_matrix = np.asarray(average, float)  # (n_band, n_wavelength)
-        self._functionals = None
+        self._functionals: GainFunctionals | None = None
 
     @classmethod
     def from_system(cls, system) -> "PSFGains":
@@ -547,9 +553,21 @@ class PSFGains:
         ``psf``: mean PSF of an :meth:`accumulator`, shape (n_wavelength, n_f, n_f).
         """
         m = self.model
-        if getattr(self, "_functionals", None) is None:  # the calibration side, once (ConvolutionalPyramid.gain_functionals)
-            self._functionals = m.model.gain_functionals(m.maps, spectra=m.spectra)
-        return m.model.optical_gains(psf, m.maps, functionals=self._functionals)
+        functionals = getattr(self, "_functionals", None)
+        if functionals is None:  # the calibration side (ConvolutionalPyramid.gain_functionals)
+            functionals = m.model.gain_functionals(m.maps, spectra=m.spectra)
+            if m.model.gain_functionals_bytes(m.maps.shape[0]) <= self.cache_limit():
+                self._functionals = functionals  # kept for the next PSF
+        return m.model.optical_gains(psf, m.maps, functionals=functionals)
+
+    @staticmethod
+    def cache_limit() -> float:
+        """Largest calibration side kept between calls [bytes]: ``PSF_GAINS_CACHE_BYTES``
+        (2 GiB) or a quarter of the memory available now, whichever is smaller. A larger one
+        is recomputed for each PSF (the same gains, more time)."""
+        from ..memory import available_memory
+
+        return min(PSF_GAINS_CACHE_BYTES, available_memory() / 4)
 
     def __getstate__(self) -> dict:
         return {**self.__dict__, "_functionals": None}  # recomputed where needed, not shipped

@@ -223,6 +223,10 @@ class AOSystem:
 
         if self.psf_gains is None:
             self.psf_gains = PSFGains.from_system(self)
+        else:  # the band weights follow the star's colour, which a reset (source.*) may change
+            from ..wfs.sensor import band_average_matrix
+
+            self.psf_gains.band_matrix = band_average_matrix(self.sensor.detector.response_matrix, self.sensor.rates)
         return self.psf_gains
 
     @property

@@ -119,10 +119,14 @@ class Study:
         done = int((results["status"] == 0).sum())
         if done == 0:
             raise ValueError(f"--partial: no finished case of {spec.name} ({size} size) in {sweep / 'cases'}")
+        from ..reproduce import _jsonable
+
+        what = f"{self.name} cannot be analysed on {done} of {len(cases)} cases"
         try:
-            table = {"partial": {"cases": len(cases), "done": done}, **self.analyse(results)}
-        except (ValueError, KeyError, IndexError) as exc:
-            raise ValueError(f"--partial: {self.name} cannot be analysed on {done} of {len(cases)} cases ({exc})") from None
+            # strict JSON: the panels without a finished case hold NaN, written as null
+            table = _jsonable({"partial": {"cases": len(cases), "done": done}, **self.analyse(results)})
+        except Exception as exc:  # an analysis written for the whole grid: one line, never a traceback
+            raise ValueError(f"--partial: {what} ({type(exc).__name__}: {exc})") from None
         out.mkdir(parents=True, exist_ok=True)
         if self.plot is not None:
             import matplotlib
@@ -130,7 +134,11 @@ class Study:
             matplotlib.use("Agg")
             import matplotlib.pyplot as plt
 
-            fig = self.plot(results)
+            try:
+                fig = self.plot(results)
+            except Exception as exc:
+                raise ValueError(f"--partial: {self.name}'s figure cannot be drawn on {done} of {len(cases)} cases "
+                                 f"({type(exc).__name__}: {exc})") from None
             fig.text(0.005, 0.005, f"partial: {done} of {len(cases)} cases", fontsize=8, color="#b35900",
                      ha="left", va="bottom")
             with atomic_path(out / f"{self.name}.partial.png") as tmp:

@@ -12,7 +12,6 @@ from __future__ import annotations
 import hashlib
 import itertools
 import json
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -21,27 +20,12 @@ import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from ..config import ConfigError, SystemConfig, list_presets, load_config, load_preset
+from ..config import LATER_FIELDS, ConfigError, SystemConfig, list_presets, load_config, load_preset
 
 __all__ = ["SpecError", "HooksSpec", "SweepSpec", "Case", "load_spec", "expand_cases", "axis_dim", "ENGINE_VERSION"]
 
 ENGINE_VERSION = 1
 """Bumped when a case's result for the same configuration would change (part of the case id)."""
-
-LATER_FIELDS: dict[str, Callable[[dict[str, Any]], bool]] = {
-    # the PSF-source compensator's loss-of-lock guard (0.1.0 after the og_tracking full run)
-    "optical_gain.max_gain_drop": lambda d: bool(d["optical_gain"]["compensation"]) and d["optical_gain"]["source"] == "psf",
-}
-"""Configuration fields added after studies were computed, each with the condition under which
-it acts on a case (given the case's ``to_dict()``).
-
-A case's identity leaves such a field out while it cannot act, so that adding a field to the
-configuration keeps the ids of the finished cases it does not touch: ``polypwfs reproduce``
-skips them instead of recomputing hours of studies. Where the field acts, it is part of the
-identity and the case is recomputed. A new field that can change existing cases' results is
-registered here with the exact condition (docs/sweeps.md, "Case identity");
-``tests/sweep/test_case_identity.py`` checks that the committed full-size cases keep their ids.
-"""
 
 HOOK_FIELDS = {"og_tracking": "optical_gain.tracking", "og_compensation": "optical_gain.compensation"}
 """``hooks:`` names and the configuration fields they set in every case."""
