@@ -260,6 +260,20 @@ def _mark_incomplete(out: Path, study, size: str, rec: dict) -> None:
                    failed_cases=None, wall_s=None, error=f"{done} of {len(ids)} cases on disk")
 
 
+def _partial_headline(out: Path, name: str, study, size: str, rec: dict) -> None:
+    """The provisional headline of an ``incomplete`` study (:meth:`Study.partial` on the cases on
+    disk, into ``OUT/NAME/NAME.partial.json`` and ``.png``): its claims are judged on it and
+    marked provisional. An analysis that cannot work on the cases there leaves a note."""
+    try:
+        study.partial(out / name, size=size, sweep_dir=_sweep_dir(out, study))
+    except ValueError as exc:
+        rec["partial_error"] = str(exc)
+        return
+    rec["partial_headline"] = f"{name}/{name}.partial.json"
+    if (out / name / f"{name}.partial.png").exists():
+        rec["partial_figure"] = f"{name}/{name}.partial.png"
+
+
 def _one_line(exc: BaseException) -> str:
     text = str(exc).strip().splitlines()
     return f"{type(exc).__name__}: {text[0] if text else ''}".rstrip(": ")
@@ -410,6 +424,7 @@ def judge_all(out: Path, records: dict[str, dict], size: str = "full") -> dict[s
         c = claims.get(cid)
         title, default_studies = CLAIM_TITLES.get(cid, (c.paper.split(".")[0] if c else cid, ()))
         studies = tuple(c.studies) if c else default_studies
+        provisional: list[str] = []  # studies judged on their partial headline
         failed = {s: records[s]["error"] for s in studies if records.get(s, {}).get("state") == "failed"}
         raised = {s: e for s, e in failed.items() if not records[s].get("headline") or records[s].get("error_file")}
         if c is None:
@@ -421,14 +436,26 @@ def judge_all(out: Path, records: dict[str, dict], size: str = "full") -> dict[s
         else:
             headlines = {s: (_read_json(out / s / "headline.json") if records.get(s, {}).get("state") != "not run" else None)
                          for s in studies}
+            provisional = [s for s in studies if headlines.get(s) is None and records.get(s, {}).get("partial_headline")]
+            for s in provisional:
+                headlines[s] = _read_json(out / records[s]["partial_headline"])
             v = judge(c, headlines)
             v.notes = list(v.notes) + [f"study {s}: {e}" for s, e in failed.items()]
-            v.notes += [f"study {s} is incomplete: {records[s]['cases_committed']} of {records[s]['cases']} cases "
-                        f"on disk; `polypwfs reproduce --out DIR --size {size} --only {s}` resumes it"
-                        for s in studies if records.get(s, {}).get("state") == "incomplete"]
+            for s in studies:
+                rec = records.get(s, {})
+                if rec.get("state") != "incomplete":
+                    continue
+                done = (headlines.get(s) or {}).get("partial", {}).get("done") if s in provisional else None
+                v.notes.append(
+                    (f"provisional: judged on the {done} finished of {rec['cases']} cases of {s} ({s}.partial.json); "
+                     if s in provisional else f"study {s} is incomplete: {rec['cases_committed']} of {rec['cases']} cases on disk; ")
+                    + f"`polypwfs reproduce --out DIR --size {size} --only {s}` resumes it")
+                if rec.get("partial_error"):
+                    v.notes.append(rec["partial_error"])
         verdicts[cid] = {
             "title": title, "paper": c.paper if c else "", "studies": list(studies),
             "thresholds": c.thresholds if c else "", **_jsonable(v.to_dict()),
+            "provisional": bool(c is not None and not raised and provisional),
         }
     return verdicts
 
@@ -600,6 +627,8 @@ def reproduce(
     for name, rec in records.items():
         if name in studies and rec["state"] == "skipped" and not rec.get("headline"):
             _mark_incomplete(out, studies[name], size, rec)
+            if rec["state"] == "incomplete":
+                _partial_headline(out, name, studies[name], size, rec)
     doc = {
         "size": size, "version": __version__, "commit": _git_commit(), "created": _now(),
         "wall_s": round(time.perf_counter() - t_start, 3),
@@ -663,6 +692,7 @@ figcaption{font-size:12.5px;color:var(--muted);margin-top:4px}
 .empty{color:var(--muted);font-style:italic;font-size:13.5px}
 .state-failed{color:#c62828;font-weight:600}.state-done,.state-resumed{color:#1a7f37}
 .state-not-run,.state-skipped{color:#6b7280}.state-incomplete{color:#b35900;font-weight:600}
+.provisional{display:inline-block;margin-left:6px;padding:1px 7px;border:1px dashed #b35900;border-radius:10px;color:#b35900;font-size:12px}
 footer{margin-top:40px;color:var(--muted);font-size:12.5px}
 tr.sub td{background:var(--soft);font-weight:600;color:var(--muted);font-size:12.5px;letter-spacing:.3px}
 .goal{margin:0 0 8px}.goal .text{font-weight:600}.goal .source{color:var(--muted);font-size:12px}
@@ -717,6 +747,8 @@ def _links(out: Path, rec: dict | None) -> str:
         items.append((f"{sweep}/results.nc", "results.nc"))
     if rec.get("headline"):
         items.append((rec["headline"], "headline.json"))
+    if rec.get("partial_headline"):
+        items.append((rec["partial_headline"], rec["partial_headline"].rsplit("/", 1)[-1]))
     if sweep and (out / sweep / "cases").is_dir():
         items.append((f"{sweep}/cases/", "cases/"))
     if sweep and (out / sweep / "summary.json").exists():
@@ -741,14 +773,19 @@ def _notes_and_data(notes: list[str], names: list[str], studies: dict, out: Path
     return parts
 
 
+def _provisional_tag(v: dict) -> str:
+    return " <span class='provisional'>provisional</span>" if v.get("provisional") else ""
+
+
 def _claim_section(cid: str, v: dict, doc: dict, out: Path) -> str:
     studies = doc["studies"]
-    figures = [(s, studies[s]["figure"]) for s in v["studies"] if studies.get(s, {}).get("figure")]
+    figures = [(s, studies[s].get("figure") or studies[s].get("partial_figure")) for s in v["studies"]
+               if studies.get(s, {}).get("figure") or studies.get(s, {}).get("partial_figure")]
     left = ['<div class="label">The paper</div>']
     left.append(f"<blockquote>{_e(v['paper'] or v['title'])}</blockquote>")
     left.append('<div class="label">Verdict, computed from our numbers, and its rule</div>')
     rule = _e(v["thresholds"]) if v["thresholds"] else "<i>no rule registered yet</i>"
-    left.append(f'<div class="verdict">{_badge(v["status"])}<div class="thresholds">{rule}</div></div>')
+    left.append(f'<div class="verdict">{_badge(v["status"])}{_provisional_tag(v)}<div class="thresholds">{rule}</div></div>')
     left.append('<div class="label">Our numbers</div>')
     if v["numbers"]:
         rows = "".join(f'<tr><td>{_e(k)}</td><td class="num">{_e(_fmt(x))}</td></tr>' for k, x in v["numbers"].items())
@@ -759,7 +796,7 @@ def _claim_section(cid: str, v: dict, doc: dict, out: Path) -> str:
     right = "".join(_figure(s, f) for s, f in figures)
     cls = "body" if figures else "body nofig"
     return (f'<section class="claim" id="{_e(cid)}"><header><h3><span class="id">{_e(cid)}</span>{_e(v["title"])}</h3>'
-            f'{_badge(v["status"])}</header><div class="{cls}"><div>{"".join(left)}</div>'
+            f'{_badge(v["status"])}{_provisional_tag(v)}</header><div class="{cls}"><div>{"".join(left)}</div>'
             + (f"<div>{right}</div>" if figures else "") + "</div></section>")
 
 
@@ -846,13 +883,17 @@ def render_html(doc: dict, out: str | Path) -> str:
         "<div class='counts'>" + "".join(
             f"<div class='count'><b style='color:{c}'>{counts[s]}</b><span>{_e(s)}</span></div>" for s, c in _BADGE.items())
         + "</div>",
+        *([f"<p class='meta'><span class='provisional'>provisional</span> "
+           f"{', '.join(_e(c) for c, v in claims.items() if v.get('provisional'))}: judged on the finished cases "
+           "of a study that is not complete yet (its claim's notes say how many, and how to resume it).</p>"]
+          if any(v.get("provisional") for v in claims.values()) else []),
         *([f"<p class='meta'>After the claims: <a href='#beyond'>beyond the paper</a>, {len(doc['beyond'])} studies "
            "of issue #10 and their goals (met / not met).</p>"] if doc.get("beyond") else []),
         "<h2>Summary</h2><table><tr><th>id</th><th>claim</th><th>studies</th><th>verdict</th></tr>",
     ]
     for cid, v in claims.items():
         parts.append(f"<tr><td><a href='#{_e(cid)}'><b>{_e(cid)}</b></a></td><td>{_e(v['title'])}</td>"
-                     f"<td>{_e(', '.join(v['studies']))}</td><td>{_badge(v['status'])}</td></tr>")
+                     f"<td>{_e(', '.join(v['studies']))}</td><td>{_badge(v['status'])}{_provisional_tag(v)}</td></tr>")
     parts.append("</table>")
     parts.append("<h2>Studies</h2><table><tr><th>#</th><th>study</th><th>state</th><th>cases</th><th>computed</th>"
                  "<th>resumed</th><th>failed</th><th>wall, last call</th><th>Σ case time</th><th>data</th></tr>")

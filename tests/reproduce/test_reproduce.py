@@ -192,17 +192,25 @@ def test_only_runs_the_named_study_and_still_judges_the_others(tmp_path, fake, c
 
 def test_a_partly_computed_sweep_not_run_this_time_is_reported_incomplete(tmp_path, fake, client):
     """Cases committed part by part (a long study resumed over sessions): the report counts
-    them and the claim's notes say how to resume, instead of a bare "skipped"/"not run"."""
+    them, judges the claim provisionally on the cases there, and says how to resume, instead of
+    a bare "skipped"/"not run"."""
     rep.reproduce(tmp_path, size="ci", client=client, only="fake_sweep")
     (tmp_path / "fake_sweep" / "headline.json").unlink()
     sorted((tmp_path / "fake_sweep" / "cases").glob("*.nc"))[0].unlink()  # 2 of 3 cases left
     doc = rep.reproduce(tmp_path, size="ci", client=client, only="fake_fn")
     rec = doc["studies"]["fake_sweep"]
     assert rec["state"] == "incomplete" and rec["cases"] == 3 and rec["cases_committed"] == 2
-    assert doc["claims"]["H1"]["status"] == "not run"
-    assert any("fake_sweep is incomplete: 2 of 3 cases" in n and "--size ci --only fake_sweep" in n for n in doc["claims"]["H1"]["notes"])
+    # judged, provisionally, on the analysis of the 2 cases there (1 + 4 = 5: not the 14 of the claim)
+    h1 = doc["claims"]["H1"]
+    assert h1["status"] == "not reproduced" and h1["numbers"] == {"sum_y": 5.0} and h1["provisional"] is True
+    assert any("provisional: judged on the 2 finished of 3 cases of fake_sweep" in n
+               and "--size ci --only fake_sweep" in n for n in h1["notes"])
+    assert json.loads((tmp_path / "fake_sweep" / "fake_sweep.partial.json").read_text())["partial"] == {"cases": 3, "done": 2}
+    assert not (tmp_path / "fake_sweep" / "headline.json").exists()  # still unfinished: the next call resumes it
+    assert doc["claims"]["H2"]["provisional"] is False
     page = (tmp_path / "index.html").read_text()
     assert "state-incomplete" in page and "2 of 3 cases on disk" in page
+    assert "class='provisional'" in _section(page, "H1") and "fake_sweep.partial.json" in page
     assert doc["studies"]["fake_fn"]["state"] == "done"  # a study without cases is never "incomplete"
 
 
