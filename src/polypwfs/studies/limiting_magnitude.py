@@ -217,7 +217,9 @@ def judge_h11(headlines: dict[str, dict]) -> Verdict:
             notes.append(f"{name} lost lock (residual > {LOST_LOCK_NM:g} nm) at H = {', '.join(f'{x:g}' for x in mags)}")
     for key in ("r0_16cm_comp",):
         if key in h:
-            notes.append(f"{key}: shift vs H {h[key].get('shift_vs_H_mag')} mag, vs Z {h[key].get('shift_vs_Z_mag')} mag")
+            p = h[key]
+            notes.append(f"{key}: shift vs H {p.get('shift_vs_H_mag')} mag ({p.get('shift_vs_H_bound', 'unknown')}), "
+                         f"vs Z {p.get('shift_vs_Z_mag')} mag ({p.get('shift_vs_Z_bound', 'unknown')})")
     if dh is None or dz is None or "unknown" in (bh, bz):
         return Verdict("not reproduced", numbers, notes + ["a shift is undetermined (missing or failed curve)"])
 
