@@ -507,15 +507,21 @@ def judge_beyond(out: Path, records: dict[str, dict], names: tuple[str, ...] | N
 
 
 # --------------------------------------------------------------------------- provenance
-def _git_commit() -> str | None:
-    """The package's git commit (``abc1234``, ``+dirty`` with local changes), None outside a clone."""
-    here = Path(__file__).resolve().parent
+def _git_commit(here: Path | None = None) -> str | None:
+    """The package's git commit (``abc1234``), None outside a clone.
+
+    ``+dirty`` is appended when the package's own source (the tracked files under ``here``,
+    by default this package's folder) differs from that commit. Changes elsewhere in the
+    clone, such as the result files a reproduction writes under ``docs/results``, do not
+    count: they are outputs, not the code that made them.
+    """
+    here = Path(__file__).resolve().parent if here is None else Path(here)
     try:
         sha = subprocess.run(["git", "-C", str(here), "rev-parse", "--short=12", "HEAD"], capture_output=True, text=True,
                              timeout=10)
         if sha.returncode != 0:
             return None
-        dirty = subprocess.run(["git", "-C", str(here), "status", "--porcelain", "--untracked-files=no"],
+        dirty = subprocess.run(["git", "-C", str(here), "status", "--porcelain", "--untracked-files=no", "--", "."],
                                capture_output=True, text=True, timeout=10)
     except (OSError, subprocess.SubprocessError):
         return None

@@ -457,3 +457,32 @@ def test_beyond_lists_every_registered_study_beyond_the_paper():
     assert set(rep.BEYOND) == set(described) and len(rep.BEYOND) == 7
     assert set(rep.BEYOND) <= set(list_studies()) and not set(rep.BEYOND) & set(rep.ORDER)
     assert {g.study for g in goals.values()} <= set(rep.BEYOND)
+
+
+def test_commit_is_dirty_only_when_the_package_source_changed(tmp_path):
+    """The report's ``commit`` marks ``+dirty`` for a changed package file, not for results."""
+    import shutil
+    import subprocess
+
+    if shutil.which("git") is None:
+        pytest.skip("git is not installed")
+    repo = tmp_path / "clone"
+    (repo / "src" / "pkg").mkdir(parents=True)
+    (repo / "docs" / "results").mkdir(parents=True)
+    (repo / "src" / "pkg" / "mod.py").write_text("x = 1\n")
+    (repo / "docs" / "results" / "verdicts.json").write_text("{}\n")
+
+    def git(*args):
+        subprocess.run(["git", "-C", str(repo), *args], check=True, capture_output=True)
+
+    git("init", "-q")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "add", ".")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-q", "-m", "first")
+    sha = subprocess.run(["git", "-C", str(repo), "rev-parse", "--short=12", "HEAD"], capture_output=True,
+                         text=True, check=True).stdout.strip()
+    package = repo / "src" / "pkg"
+    assert rep._git_commit(package) == sha
+    (repo / "docs" / "results" / "verdicts.json").write_text('{"new": 1}\n')  # an output changed
+    assert rep._git_commit(package) == sha
+    (package / "mod.py").write_text("x = 2\n")  # the code changed
+    assert rep._git_commit(package) == sha + "+dirty"
