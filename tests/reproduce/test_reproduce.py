@@ -472,14 +472,13 @@ def test_commit_is_dirty_only_when_the_package_source_changed(tmp_path):
     (repo / "src" / "pkg" / "mod.py").write_text("x = 1\n")
     (repo / "docs" / "results" / "verdicts.json").write_text("{}\n")
 
-    def git(*args):
-        subprocess.run(["git", "-C", str(repo), *args], check=True, capture_output=True)
+    def git(*args) -> str:
+        return subprocess.run(["git", "-C", str(repo), *args], check=True, capture_output=True, text=True).stdout.strip()
 
     git("init", "-q")
-    git("-c", "user.name=t", "-c", "user.email=t@t", "add", ".")
+    git("add", ".")
     git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-q", "-m", "first")
-    sha = subprocess.run(["git", "-C", str(repo), "rev-parse", "--short=12", "HEAD"], capture_output=True,
-                         text=True, check=True).stdout.strip()
+    sha = git("rev-parse", "--short=12", "HEAD")
     package = repo / "src" / "pkg"
     assert rep._git_commit(package) == sha
     (repo / "docs" / "results" / "verdicts.json").write_text('{"new": 1}\n')  # an output changed
